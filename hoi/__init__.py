@@ -1,0 +1,1 @@
+"""Hand–object library shared by stages: hands, objects, geometry, physics, metrics."""

@@ -1,0 +1,80 @@
+"""Content hashes of files and folders, with a stat cache so unchanged files are never re-read.
+
+A file's entry is keyed by (path, size, mtime_ns, inode): a rewrite in place changes mtime, a
+replacement changes the inode, so a hit means the bytes are the ones hashed before.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from pathlib import Path
+
+CHUNK = 1 << 20
+
+
+def sha256_file(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        while chunk := f.read(CHUNK):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_text(text: str) -> str:
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+class HashCache:
+    """A JSON file of {abs path: [size, mtime_ns, inode, sha256]}; saved only when it changed."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self.dirty = False
+        try:
+            self.entries: dict[str, list] = json.loads(path.read_text())
+        except (FileNotFoundError, ValueError):
+            self.entries = {}
+
+    def file_hash(self, path: Path) -> str:
+        st = path.stat()
+        stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
+        key = str(path.resolve())
+        entry = self.entries.get(key)
+        if entry and entry[:3] == stamp:
+            return entry[3]
+        digest = sha256_file(path)
+        self.entries[key] = stamp + [digest]
+        self.dirty = True
+        return digest
+
+    def remember(self, path: Path, digest: str) -> None:
+        """Record a hash computed elsewhere (for files just written)."""
+        st = path.stat()
+        self.entries[str(path.resolve())] = [st.st_size, st.st_mtime_ns, st.st_ino, digest]
+        self.dirty = True
+
+    def tree_hash(self, root: Path) -> str:
+        """Hash of a file or a folder: relative paths and content hashes, in sorted order."""
+        if not root.exists():
+            return "missing"
+        if root.is_file():
+            return self.file_hash(root)
+        lines = []
+        for dirpath, dirnames, filenames in os.walk(root):
+            dirnames[:] = sorted(d for d in dirnames if not d.startswith("."))
+            for name in sorted(filenames):
+                if name.startswith("."):
+                    continue
+                path = Path(dirpath, name)
+                lines.append(f"{path.relative_to(root).as_posix()}\0{self.file_hash(path)}\n")
+        return sha256_text("".join(lines))
+
+    def save(self) -> None:
+        if not self.dirty:
+            return
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = self.path.with_name(f"{self.path.name}.{os.getpid()}.tmp")
+        tmp.write_text(json.dumps(self.entries, separators=(",", ":")))
+        os.replace(tmp, self.path)
+        self.dirty = False

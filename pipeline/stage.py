@@ -1,0 +1,37 @@
+"""How a stage declares itself."""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Callable
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One node of the DAG. Declared in `stages/<name>/__init__.py`; `run` is imported only to build.
+
+    name: the stage's name (also its folder under the store).
+    params: a frozen dataclass type; its defaults are overridden by the profile, then by `--param`.
+    run: "module:function" that takes a `pipeline.context.Context`.
+    upstream: names of the stages whose artifacts it reads.
+    inputs: external inputs derived from the params: {name: path}. Their content hash is in the key.
+    schema_version: bump when the artifact's layout changes without a code change that shows it.
+    """
+
+    name: str
+    params: type
+    run: str
+    upstream: tuple[str, ...] = ()
+    inputs: Callable[[object], dict[str, str]] = field(default=lambda params: {})
+    schema_version: int = 1
+    doc: str = ""
+
+    def __post_init__(self):
+        if not dataclasses.is_dataclass(self.params) or not self.params.__dataclass_params__.frozen:
+            raise TypeError(f"stage {self.name!r}: params must be a frozen dataclass, got {self.params!r}")
+        if ":" not in self.run:
+            raise ValueError(f"stage {self.name!r}: run must be 'module:function', got {self.run!r}")
+
+    @property
+    def run_module(self) -> str:
+        return self.run.split(":", 1)[0]

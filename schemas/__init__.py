@@ -1,0 +1,1 @@
+"""Contracts between stages: artifact record types, the affordance taxonomy, validation."""

@@ -1,0 +1,1 @@
+"""One package per stage; each reads upstream artifacts and writes exactly one artifact."""
