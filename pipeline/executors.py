@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import os
 import traceback
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from multiprocessing import get_context
 
 from pipeline.shards import Shard, run_shard
 
@@ -38,6 +36,9 @@ class LocalExecutor:
     def run(self, fn, shards: list[Shard], on_done) -> None:
         if not shards:
             return
+        from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+        from multiprocessing import get_context
+
         # spawn, not fork: the driver may hold torch's thread pools, which do not survive a fork
         pool = ProcessPoolExecutor(min(self.workers, len(shards)), mp_context=get_context("spawn"),
                                    initializer=_init_worker)

@@ -5,7 +5,6 @@ import importlib
 import json
 import os
 import platform
-import socket
 import sys
 import time
 import traceback
@@ -185,7 +184,7 @@ class Engine:
                         "duration_s": round(seconds, 3)},
             "executor": self.executor_spec[0],
             "versions": _library_versions(),
-            "host": {"hostname": socket.gethostname(), "platform": platform.platform(), "cpus": os.cpu_count()},
+            "host": {"hostname": platform.node(), "platform": platform.platform(), "cpus": os.cpu_count()},
         }
         self.store.commit(plan.name, plan.key, manifest)
         return seconds

@@ -1,0 +1,1 @@
+"""Benchmarks: `make bench` (python -m bench [NAME ...]) writes one JSON per benchmark to bench/results/."""
