@@ -1,0 +1,65 @@
+"""The ingest artifact: objects and hand–object samples, the contract every downstream stage reads.
+
+    objects/objects.parquet        one row per object instance (OBJECT_COLUMNS)
+    objects/meshes/<object_id>.obj watertight mesh, metres, object frame
+    objects/points.npy             (n_objects, P, 3) float32 surface points, row order = objects.parquet
+    objects/normals.npy            (n_objects, P, 3) float32
+    objects/part_index.npy         (n_objects, P) int16: index into the object's parts
+    objects/point_label.npy        (n_objects, P) int16: AffordPose-style per-point label (part's primary affordance)
+    samples/samples.parquet        one row per sample (SAMPLE_COLUMNS), row order = the arrays' order
+    samples/hand_points-<s>.npy    (n, H, 3) float32 hand surface points, object frame, shard s
+    samples/keypoints-<s>.npy      (n, 21, 3) float32 hand keypoints (hoi.shadowhand KEYPOINT_NAMES order)
+    sealed/truth.parquet           sample_id, label of the unlabelled pool: evaluation only (`sealed_truth`)
+    previews/                      renders for people; no stage reads them
+
+Samples are in the object frame: the object never moves, the hand is posed around it.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+OBJECTS_TABLE = "objects/objects.parquet"
+MESH_DIR = "objects/meshes"
+OBJECT_POINTS = "objects/points.npy"
+OBJECT_NORMALS = "objects/normals.npy"
+OBJECT_PART_INDEX = "objects/part_index.npy"
+OBJECT_POINT_LABEL = "objects/point_label.npy"
+SAMPLES_TABLE = "samples/samples.parquet"
+HAND_POINTS = "samples/hand_points-{shard:05d}.npy"
+KEYPOINTS = "samples/keypoints-{shard:05d}.npy"
+SEALED_TRUTH = "sealed/truth.parquet"
+PREVIEWS = "previews"
+
+POOLS = ("labelled", "unlabelled")
+SPLITS = ("train", "val", "test")
+UNLABELLED = -1  # `label` of a sample whose class is not known to training code
+
+OBJECT_COLUMNS = {
+    "object_id": "string", "category": "string", "pool": "string", "split": "string",
+    "params_json": "string",          # the instance's generator parameters
+    "part_names_json": "string",      # list of part names, in part-index order
+    "part_affordances_json": "string",  # list per part of AffordPose ids it affords
+    "mesh": "string",                 # path of the mesh inside the artifact
+    "row": "int32",                   # row in the objects/*.npy arrays
+}
+SAMPLE_COLUMNS = {
+    "sample_id": "string", "object_id": "string", "category": "string", "pool": "string", "split": "string",
+    "hand_model": "string",           # "shadowhand" | "mano" | "graspit16"
+    "label": "int16",                 # affordance class, or UNLABELLED in the unlabelled pool
+    "target_part": "string",          # the part the grasp was made for ("" for No-grasp)
+    "hand_pose_json": "string",       # the hand model's parameters (ShadowHand: root_pos, root_rot6d, q)
+    "shard": "int32", "row": "int32",  # where its arrays are: samples/*-<shard>.npy, row
+    "sim_displacement_cm": "float32", "penetration_volume_cm3": "float32",
+    "contact": "bool", "held_6dir": "bool",
+}
+
+
+def sealed_truth(artifact_path: Path, purpose: str):
+    """The unlabelled pool's true labels, as {sample_id: label}. Only evaluation code may call this:
+    state the purpose (logged by callers); no training or selection may depend on it."""
+    import pyarrow.parquet as pq
+
+    if not purpose:
+        raise ValueError("sealed_truth: say what the labels are used for")
+    table = pq.read_table(Path(artifact_path) / SEALED_TRUTH)
+    return dict(zip(table["sample_id"].to_pylist(), table["label"].to_pylist()))
