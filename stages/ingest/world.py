@@ -1,0 +1,208 @@
+"""The synthetic world: which object instances exist, and the grasps built on each (one shard each)."""
+from __future__ import annotations
+
+import functools
+import json
+from collections import Counter
+
+import numpy as np
+
+from schemas.ingest import POOLS, SPLITS
+from schemas.taxonomy import AFFORDANCES, CATEGORIES, HOLDING_ACTIONS, NO_GRASP, NULL
+
+NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the object: near, not touching
+
+
+def plan_instances(p) -> list[dict]:
+    """Every instance to build: id, category, pool, split. Splits cycle through a pattern made from
+    split_fractions, offset per category so that even one instance per category covers all splits."""
+    pattern = [s for s, f in zip(SPLITS, p.split_fractions) for _ in range(round(10 * f))]
+    plan = []
+    for c, category in enumerate(CATEGORIES):
+        for pool, count in zip(POOLS, (p.labelled_instances, p.unlabelled_instances)):
+            for i in range(count):
+                plan.append({"object_id": f"{category}-{pool[0]}{i:03d}", "category": category, "pool": pool,
+                             "split": pattern[(3 * c + i) % len(pattern)]})
+    return plan
+
+
+@functools.lru_cache(maxsize=2)
+def _hand(points: int):
+    from hoi.shadowhand import ShadowHand
+
+    return ShadowHand.load(n_surface_points=points)
+
+
+def build_instance(shard) -> dict:
+    """One object instance and its accepted samples (shard size 1)."""
+    import torch
+
+    from hoi import metrics
+    from hoi.objects import generate, point_affordance, sample_surface
+    from hoi.objects.physics import convex_decomposition
+    from hoi.objects.sdf import ObjectSDF
+    from hoi.physics import GraspSimulator
+    from stages.ingest.synthesis import GraspSynthesizer, judge
+
+    (spec,) = shard.items
+    p, rng = shard.params, shard.rng()
+    torch.manual_seed(shard.torch_seed())
+    instance = generate(spec["category"], rng)
+    points, normals, part_index = sample_surface(instance, p.object_points, rng)
+    sdf = ObjectSDF(instance.mesh)
+    hand = _hand(p.hand_points)
+    synth = GraspSynthesizer(hand, points, normals, part_index, sdf, p.optimisation_steps)
+    null_parts = np.array([i for i, part in enumerate(instance.parts) if not part.affordances])
+    requests = [(a, i, p.candidates_per_action) for i, part in enumerate(instance.parts) for a in part.affordances]
+    if len(null_parts) and p.null_per_instance:
+        requests.append((NULL, null_parts, max(2, p.candidates_per_action // 2)))
+    candidates = synth.candidates(requests, rng)
+    synth.close(candidates)
+    grasp = synth.optimise(candidates, rng)
+    if spec["pool"] == "unlabelled":
+        grasp = _add_pose_noise(hand, grasp, p.unlabelled_pose_noise_mm, rng)
+    voxels = metrics.voxel_centres(instance.mesh.bounds)
+    voxels = voxels[sdf.contains(voxels)]
+    simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
+    try:
+        verdicts = judge(synth, grasp, candidates, voxels, simulator, set(HOLDING_ACTIONS),
+                         p.max_penetration_cm3, p.max_displacement_cm)
+    finally:
+        simulator.close()
+    chosen = _choose(candidates, grasp, verdicts, p)
+    chosen += _no_grasps(synth, p.no_grasp_per_instance, rng)
+    return _pack(spec, instance, points, normals, part_index, point_affordance(instance, part_index),
+                 hand, chosen, candidates, verdicts)
+
+
+def _choose(c, grasp, verdicts, p) -> list[dict]:
+    """Per request (action, part): the accepted grasps with the lowest energy, up to the quota."""
+    chosen = []
+    groups: dict[tuple, list[int]] = {}
+    for b, action in enumerate(c.action):
+        groups.setdefault((int(action), str(c.part[b])), []).append(b)
+    for (action, _), members in groups.items():
+        quota = p.null_per_instance if action == NULL else p.grasps_per_action
+        accepted = sorted((b for b in members if verdicts[b].accepted), key=lambda b: float(grasp["energy"][b]))
+        for b in accepted[:quota]:
+            v = verdicts[b]
+            chosen.append({"label": action, "part": c.part[b], "trans": grasp["trans"][b], "rot": grasp["rot"][b],
+                           "q": grasp["q"][b], "sim_displacement_cm": v.sim_displacement_cm,
+                           "penetration_volume_cm3": v.penetration_volume_cm3, "contact": v.contact,
+                           "held_6dir": v.held_6dir})
+    return chosen
+
+
+def _no_grasps(synth, count: int, rng) -> list[dict]:
+    """Hands near the object without touching it: palm towards a random surface point, 2–6 cm off."""
+    import torch
+
+    from stages.ingest.synthesis import ACTION_SHAPES, _frame, fingers
+
+    out, tries = [], 0
+    while len(out) < count and tries < 20 * count:
+        tries += 1
+        k = int(rng.integers(len(synth.points)))
+        x, n = synth.points[k], synth.normals[k]
+        u = np.cross(n, rng.normal(size=3))
+        rot = _frame(torch.tensor(-n), torch.tensor(u / np.linalg.norm(u), dtype=torch.float32),
+                     synth.pad_normal, synth.finger_axis).float()
+        q = synth.joints(fingers(*rng.uniform(0.0, 0.6, 2)))
+        trans = torch.tensor(x + n * rng.uniform(0.04, 0.09), dtype=torch.float32) - rot @ torch.tensor([0.0, -0.01, 0.04])
+        poses = synth.hand.forward_kinematics(trans[None], rot[None], q[None])
+        clearance = synth.sdf.signed_distance(synth.hand.surface_points(poses)[0].numpy()).min()
+        if NO_GRASP_CLEARANCE_M[0] <= clearance <= NO_GRASP_CLEARANCE_M[1]:
+            out.append({"label": NO_GRASP, "part": "", "trans": trans, "rot": rot, "q": q,
+                        "sim_displacement_cm": float("nan"), "penetration_volume_cm3": 0.0, "contact": False,
+                        "held_6dir": False})
+    return out
+
+
+def _add_pose_noise(hand, grasp: dict, sigma_mm: float, rng) -> dict:
+    """Capture noise of the unlabelled pool: translation σ mm, rotation σ/2 degrees, joints 0.03σ rad."""
+    import torch
+
+    from hoi.shadowhand import axis_angle_to_matrix
+
+    B = len(grasp["trans"])
+    trans = grasp["trans"] + torch.tensor(rng.normal(0, sigma_mm / 1000, (B, 3)), dtype=torch.float32)
+    turn = axis_angle_to_matrix(torch.tensor(rng.normal(0, np.radians(sigma_mm / 2), (B, 3)), dtype=torch.float32))
+    q = hand.couple(grasp["q"] + torch.tensor(rng.normal(0, 0.03 * sigma_mm, grasp["q"].shape), dtype=torch.float32))
+    return {**grasp, "trans": trans, "rot": turn @ grasp["rot"], "q": q}
+
+
+def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen, c, verdicts) -> dict:
+    import torch
+
+    n = len(chosen)
+    if n:
+        with torch.no_grad():
+            poses = hand.forward_kinematics(torch.stack([s["trans"] for s in chosen]),
+                                            torch.stack([s["rot"] for s in chosen]), torch.stack([s["q"] for s in chosen]))
+            hand_points = hand.surface_points(poses).numpy().astype(np.float32)
+            keypoints = hand.keypoints(poses).numpy().astype(np.float32)
+    else:
+        hand_points = np.zeros((0, len(hand.surface.link), 3), np.float32)
+        keypoints = np.zeros((0, 21, 3), np.float32)
+    samples = []
+    for i, s in enumerate(chosen):
+        part = s["part"]
+        samples.append({
+            "sample_id": f"{spec['object_id']}-{i:03d}", "object_id": spec["object_id"], "category": spec["category"],
+            "pool": spec["pool"], "split": spec["split"], "hand_model": "shadowhand", "label": int(s["label"]),
+            "target_part": "" if isinstance(part, str) else "+".join(instance.parts[j].name for j in np.atleast_1d(part)),
+            "hand_pose_json": json.dumps({"root_trans": s["trans"].tolist(), "root_rot": s["rot"].reshape(-1).tolist(),
+                                          "q": s["q"].tolist()}),
+            "sim_displacement_cm": s["sim_displacement_cm"], "penetration_volume_cm3": s["penetration_volume_cm3"],
+            "contact": s["contact"], "held_6dir": s["held_6dir"]})
+    tried = Counter(AFFORDANCES[int(a)] for a in c.action)
+    accepted = Counter(AFFORDANCES[int(a)] for a, v in zip(c.action, verdicts) if v.accepted)
+    rejected = Counter(f"{AFFORDANCES[int(a)]}|{v.reason}" for a, v in zip(c.action, verdicts) if not v.accepted)
+    return {
+        "object": {"object_id": spec["object_id"], "category": spec["category"], "pool": spec["pool"],
+                   "split": spec["split"], "params_json": json.dumps(instance.params, sort_keys=True),
+                   "part_names_json": json.dumps(list(instance.part_names)),
+                   "part_affordances_json": json.dumps([list(part.affordances) for part in instance.parts])},
+        "mesh_vertices": np.asarray(instance.mesh.vertices, dtype=np.float64),
+        "mesh_faces": np.asarray(instance.mesh.faces, dtype=np.int64),
+        "points": points, "normals": normals, "part_index": part_index, "point_label": point_label,
+        "hand_points": hand_points, "keypoints": keypoints, "samples": samples,
+        "tried": dict(tried), "accepted": dict(accepted), "rejected": dict(rejected),
+    }
+
+
+def metrics(objects: list[dict], samples: list[dict], results: list[dict], seed: int) -> dict[str, float]:
+    """metrics.json of ingest: counts, acceptance and rejections, quality figures, diversity."""
+    from hoi.metrics import diversity
+
+    out: dict[str, float] = {"objects": len(objects), "samples": len(samples),
+                             "samples_labelled": sum(s["pool"] == "labelled" for s in samples),
+                             "samples_unlabelled": sum(s["pool"] == "unlabelled" for s in samples)}
+    label = lambda s: s.get("true_label", s["label"])
+    for (category, cls), n in sorted(Counter((s["category"], label(s)) for s in samples).items()):
+        out[f"count_{category}_{AFFORDANCES[cls]}"] = n
+    tried, accepted, rejected = Counter(), Counter(), Counter()
+    for r in results:
+        tried.update(r["tried"]), accepted.update(r["accepted"]), rejected.update(r["rejected"])
+    for name, n in sorted(tried.items()):
+        out[f"acceptance_rate_{name}"] = accepted[name] / n
+    for key, n in sorted(rejected.items()):
+        name, reason = key.split("|")
+        out[f"rejected_{name}_{reason.replace(' ', '_')}"] = n
+    holding = [s for s in samples if label(s) in HOLDING_ACTIONS]
+    grasps = [s for s in samples if label(s) != NO_GRASP]
+    if holding:
+        d = np.array([s["sim_displacement_cm"] for s in holding])
+        out.update(sim_displacement_median_cm=float(np.median(d)), sim_displacement_p90_cm=float(np.percentile(d, 90)),
+                   held_6dir_share_of_holding=float(np.mean([s["held_6dir"] for s in holding])))
+    if grasps:
+        v = np.array([s["penetration_volume_cm3"] for s in grasps])
+        out.update(penetration_volume_median_cm3=float(np.median(v)), penetration_volume_p90_cm3=float(np.percentile(v, 90)))
+    for cls in sorted({label(s) for s in samples}):
+        members = [s for s in samples if label(s) == cls]
+        out[f"contact_ratio_{AFFORDANCES[cls]}"] = float(np.mean([s["contact"] for s in members]))
+    if len(grasps) >= 2:
+        rows = {s["sample_id"]: (s["shard"], s["row"]) for s in grasps}
+        keypoints = np.stack([results[sh]["keypoints"][row] for sh, row in rows.values()])
+        out["diversity_entropy"], out["diversity_cluster_size"] = diversity(keypoints, seed=seed)
+    return out
