@@ -20,6 +20,8 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--store", default=None, help="artifact store (default: $GRASPLINE_STORE or ./artifacts)")
         sp.add_argument("--param", action="append", default=[], metavar="STAGE.FIELD=VALUE",
                         help="override one stage param (repeatable)")
+        sp.add_argument("--mano-model", default=None, metavar="PATH",
+                        help="MANO_RIGHT.pkl, for sources with MANO hands (default: $GRASPLINE_MANO_MODEL)")
         return sp
 
     run = common(sub.add_parser("run", help="build the named stages (default: all) and whatever upstream is stale"))
@@ -59,6 +61,8 @@ def _engine(args):
     from pipeline.store import Store
 
     store = Store(Path(args.store or os.environ.get("GRASPLINE_STORE") or "artifacts"))
+    if args.mano_model:  # stages read it from the environment, as the shard workers inherit it
+        os.environ["GRASPLINE_MANO_MODEL"] = str(Path(args.mano_model).resolve())
     extra = {}
     if args.command == "run":
         extra = dict(executor=args.executor, workers=args.workers, ray_address=args.ray_address)

@@ -26,7 +26,7 @@ def key_components(stage, params, seed: int, code: dict[str, str], upstream: dic
         "schema_version": stage.schema_version,
         "engine_version": ENGINE_VERSION,
         "seed": seed,
-        "params": params_dict(params),
+        "params": json.loads(canonical_json(stage.key_params(params))) if stage.key_params else params_dict(params),
         "code": code,
         "upstream": upstream,
         "inputs": inputs,

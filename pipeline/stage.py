@@ -15,6 +15,9 @@ class Stage:
     run: "module:function" that takes a `pipeline.context.Context`.
     upstream: names of the stages whose artifacts it reads.
     inputs: external inputs derived from the params: {name: path}. Their content hash is in the key.
+    key_params: the params as they enter the key (default: every field). A stage whose params name
+      where an external input lives returns them without the location, so the key follows the
+      input's content (hashed through `inputs`), not where it is on disk.
     schema_version: bump when the artifact's layout changes without a code change that shows it.
     """
 
@@ -23,6 +26,7 @@ class Stage:
     run: str
     upstream: tuple[str, ...] = ()
     inputs: Callable[[object], dict[str, str]] = field(default=lambda params: {})
+    key_params: Callable[[object], dict] | None = None
     schema_version: int = 1
     doc: str = ""
 

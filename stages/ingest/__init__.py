@@ -1,11 +1,13 @@
 """ingest: objects and hand–object samples, from the synthetic world or a dataset."""
 from pipeline import Stage
+from stages.ingest import sources
 from stages.ingest.params import IngestParams
 
 STAGE = Stage(
     name="ingest",
     params=IngestParams,
     run="stages.ingest.run:run",
-    inputs=lambda p: {} if p.source == "synthetic" else {"dataset": p.source.partition(":")[2]},
+    inputs=sources.inputs,
+    key_params=sources.key_params,
     doc=__doc__,
 )

@@ -6,16 +6,18 @@ from dataclasses import dataclass
 @dataclass(frozen=True)
 class IngestParams:
     source: str = "synthetic"
-    """Where samples come from: "synthetic" (the built-in world) or "<format>:<dataset root>"."""
-    labelled_instances: int = 7
+    """Where samples come from: "synthetic" (the built-in world) or datasets, "<format>:<root>[@role]"
+    joined by "+" (formats affordpose, oakink, grab, ho3d; roles labelled, unlabelled): see
+    stages/ingest/sources/__init__.py. MANO formats need --mano-model or $GRASPLINE_MANO_MODEL."""
+    labelled_instances: int = 8
     """Object instances per category in the labelled pool (AffordPose's role)."""
-    unlabelled_instances: int = 7
+    unlabelled_instances: int = 8
     """Object instances per category in the unlabelled pool (OakInk's and GRAB's role)."""
-    grasps_per_action: int = 3
+    grasps_per_action: int = 4
     """Accepted grasps wanted per (instance, action its parts afford)."""
-    candidates_per_action: int = 16
+    candidates_per_action: int = 12
     """Grasps optimised in one batch per (instance, action); the best that pass physics are kept."""
-    optimisation_steps: int = 150
+    optimisation_steps: int = 40
     """Adam steps of the grasp energy."""
     null_per_instance: int = 1
     """Null samples per instance: contact only on parts that afford nothing."""
@@ -36,10 +38,23 @@ class IngestParams:
     """Accept a holding grasp only if its simulated object displacement is below this."""
     preview_samples: int = 1
     """Rendered samples per (category, class) in previews/."""
+    grab_frame_stride: int = 4
+    """GRAB: pose every n-th frame of a 120 fps sequence when looking for grasp frames."""
+    grab_frames_per_sequence: int = 4
+    """GRAB: grasp frames kept per sequence (those with the most hand–object contact)."""
+    grab_min_gap_frames: int = 30
+    """GRAB: frames kept from one sequence are at least this far apart (30 = 0.25 s)."""
+    grab_min_contact_vertices: int = 20
+    """GRAB: a frame is a grasp only if this many hand vertices are within 5 mm of the object."""
+    ho3d_frame_stride: int = 10
+    """HO-3D: take every n-th frame of a sequence (consecutive frames are nearly the same grasp)."""
 
     def __post_init__(self):
         if self.labelled_instances < 1 or self.unlabelled_instances < 0:
             raise ValueError(f"labelled_instances must be ≥ 1 and unlabelled_instances ≥ 0, got "
                              f"{self.labelled_instances}, {self.unlabelled_instances}")
+        for name in ("grab_frame_stride", "grab_frames_per_sequence", "grab_min_gap_frames", "ho3d_frame_stride"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if len(self.split_fractions) != 3 or abs(sum(self.split_fractions) - 1) > 1e-6:
             raise ValueError(f"split_fractions must be 3 shares summing to 1, got {self.split_fractions}")

@@ -13,15 +13,25 @@ from stages.ingest import world
 def run(ctx):
     p = ctx.params
     if p.source != "synthetic":
-        fmt = p.source.partition(":")[0]
-        raise ValueError(f"source {p.source!r}: the {fmt!r} importer is not part of graspline yet; "
-                         f"use source=synthetic")
+        return run_datasets(ctx)
     plan = world.plan_instances(p)
     ctx.log(f"synthetic world: {len(plan)} object instances of {len(CATEGORIES)} categories")
     results = ctx.map(world.build_instance, plan, shard_size=1, name="instances", unit="objects")
     objects, samples = write_objects(ctx, results), write_samples(ctx, results)
     write_previews(ctx, results, samples)
     ctx.metrics.update(world.metrics(objects, samples, results, ctx.seed))
+    ctx.log(f"{len(samples)} samples on {len(objects)} objects; "
+            f"{sum(s['pool'] == 'unlabelled' for s in samples)} unlabelled")
+
+
+def run_datasets(ctx):
+    """Import the datasets the source names (stages/ingest/sources) and write the same artifact."""
+    from stages.ingest.sources import importer
+
+    results = importer.read_all(ctx)
+    objects, samples = write_objects(ctx, results), write_samples(ctx, results)
+    importer.write_sources(ctx, results)
+    ctx.metrics.update(importer.metrics(objects, samples))
     ctx.log(f"{len(samples)} samples on {len(objects)} objects; "
             f"{sum(s['pool'] == 'unlabelled' for s in samples)} unlabelled")
 
