@@ -23,6 +23,7 @@ TIME_STEP_S = 1 / 240
 GRAVITY = 9.8
 OBJECT_MASS_KG = 1.0
 FRICTION = 3.0
+CHECK_EVERY = 24  # steps between early-exit checks of a test with give_up_cm
 DIRECTIONS = np.array([[0, 0, -1], [0, 0, 1], [1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0]], dtype=float)
 
 
@@ -77,24 +78,35 @@ class GraspSimulator:
         p.changeDynamics(body, -1, lateralFriction=FRICTION, restitution=0.0, physicsClientId=self.client)
         return body
 
-    def test(self, hand: HandShapes, directions: np.ndarray = DIRECTIONS) -> HoldResult:
+    def test(self, hand: HandShapes, directions: np.ndarray = DIRECTIONS,
+             give_up_cm: float | None = None) -> HoldResult:
+        """Hold the object in `hand` under gravity along each direction for `steps` steps. With
+        `give_up_cm`, the first direction in which the object moves farther than that ends the test
+        (checked every CHECK_EVERY steps): the rest are recorded as NaN and not kept."""
         body = self._hand_body(hand)
+        moved, kept = np.full(len(directions), np.nan), np.zeros(len(directions), dtype=bool)
         try:
-            moved, kept = [], []
-            for d in directions:
+            for i, d in enumerate(directions):
                 p.resetBasePositionAndOrientation(self.object, [0, 0, 0], [0, 0, 0, 1], physicsClientId=self.client)
                 p.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
                 p.setGravity(*(GRAVITY * d), physicsClientId=self.client)
-                for _ in range(self.steps):
+                for step in range(1, self.steps + 1):
                     p.stepSimulation(physicsClientId=self.client)
-                pos, orn = p.getBasePositionAndOrientation(self.object, physicsClientId=self.client)
-                rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-                com_now = rot @ self.com + np.asarray(pos)
-                moved.append(100 * float(np.linalg.norm(com_now - self.com)))
-                kept.append(len(p.getContactPoints(body, self.object, physicsClientId=self.client)) > 0)
-            return HoldResult(np.array(moved), np.array(kept))
+                    if give_up_cm is not None and step % CHECK_EVERY == 0 and self._moved_cm() > give_up_cm:
+                        break
+                moved[i] = self._moved_cm()
+                kept[i] = len(p.getContactPoints(body, self.object, physicsClientId=self.client)) > 0
+                if give_up_cm is not None and (moved[i] > give_up_cm or not kept[i]):
+                    break
+            return HoldResult(moved, kept)
         finally:
             p.removeBody(body, physicsClientId=self.client)
+
+    def _moved_cm(self) -> float:
+        """How far the object's centre of mass is from where it started, in cm."""
+        pos, orn = p.getBasePositionAndOrientation(self.object, physicsClientId=self.client)
+        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
+        return 100 * float(np.linalg.norm(rot @ self.com + np.asarray(pos) - self.com))
 
 
 def compound_obj(pieces: list) -> Path:

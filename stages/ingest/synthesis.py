@@ -9,18 +9,22 @@ spread). Each is built in three steps:
    with the object (GraspIt's auto-grasp, batched over candidates and closing levels);
 3. refine: Adam on the energy
 
-    E = w_c E_contact + w_p (E_pen_hand + E_pen_object) + w_q E_prior
+    E = w_c E_contact + w_p (E_pen_hand + E_pen_object + E_pen_self) + w_q E_prior
 
    E_contact: for each finger group the action needs, min over its pad points of (distance to the
    target part's points + |object SDF|): the pad nearest the part, on the surface; E_pen_hand: depth of hand surface points inside the object
    (its SDF grid); E_pen_object: depth of object points inside the hand's collision primitives;
+   E_pen_self: the hand's self-penetration (hoi.shadowhand.self_collision);
    E_prior: squared distance of the joints to the closed shape. Joint limits and the J1/J0 tendon
    coupling hold by construction (`ShadowHand.expand`).
 
-Self-penetration is checked after refinement rather than inside it: it costs more per step than all
-other terms together (measured: 14 ms of ~50 ms at B = 48). Optimising from random poses alone ends
-in local minima with fingers short of the part (measured on a mug: 0 of 36 candidates had 3 fingers
-on the target after 300 steps); closing first gives the optimiser contacts to refine.
+Placing fits the open hand first: it rolls about the approach axis and backs off (`_fit`) until its
+collision geometry clears the object. The thumb is not closed along a path but chosen from a grid of
+its postures (`_place_thumb`): the touching posture that opposes the fingers most. Refinement uses
+small steps (it refines contacts; measured: larger Adam steps pushed index tips 1–2 cm off the
+part) and includes self-penetration (without it, 3 of 6 mug wraps ended with the thumb through the
+index). Optimising from random poses alone ends in local minima with fingers short of the part
+(measured on a mug: 0 of 36 candidates had 3 fingers on the target after 300 steps).
 
 Then each grasp is judged on the exact geometry: fingers on the target part, penetration volume
 (hoi.metrics), self-penetration, and for holding actions the physics test (hoi.physics).
@@ -33,7 +37,7 @@ import numpy as np
 import torch
 
 from hoi import metrics
-from hoi.shadowhand import ShadowHand
+from hoi.shadowhand import ShadowHand, collision
 from hoi.shadowhand.rotations import matrix_to_rot6d, rot6d_to_matrix
 from schemas.taxonomy import (HANDLE_GRASP, LEVER, LIFT, NULL, PRESS, PULL, SUPPORT, TWIST, WRAP_GRASP)
 
@@ -60,6 +64,7 @@ FLAT = {}
 SPREAD_THUMB = {"THJ4": 0.6, "THJ3": 0.9, "THJ1": 0.3}          # thumb swung in front of the palm
 OPPOSED_THUMB = {"THJ4": 1.0, "THJ3": 1.2, "THJ1": -0.5, "THJ0": -1.2}
 RESTING_THUMB = {"THJ3": 0.3}
+ABDUCTED_THUMB = {"THJ4": 1.0, "THJ3": 0.0}                     # out to the side, in the palm's plane
 
 
 def fingers(mcp: float, pip: float, which=("FF", "MF", "RF", "LF")) -> dict[str, float]:
@@ -81,16 +86,16 @@ class ActionShape:
 # The hand shape each action needs: power wrap (Handle-grasp, Wrap-grasp), fingertip precision
 # (Twist), extended index (Press), flat palm (Support), hook (Pull, Lift), lateral push (Lever).
 # Null grasps touch parts that afford nothing with the fingertips.
-_POWER = dict(groups=("palm", "thumb", "index", "middle", "ring"), anchor="palm", standoff_m=0.008,
-              open={**fingers(0.3, 0.3), **SPREAD_THUMB}, closed={**fingers(1.5, 1.5), **OPPOSED_THUMB},
-              closing=("FF", "MF", "RF", "LF", "TH"), wrap_axis=True)
-_HOOK = dict(groups=("index", "middle", "ring"), anchor="finger_pads", standoff_m=0.006,
+_POWER = dict(groups=("palm", "thumb", "index", "middle", "ring"), anchor="palm", standoff_m=0.003,
+              open={**fingers(0.2, 0.2), **ABDUCTED_THUMB}, closed={**fingers(1.5, 1.5), **OPPOSED_THUMB},
+              closing=("FF", "MF", "RF", "LF"), wrap_axis=True)
+_HOOK = dict(groups=("index", "middle", "ring"), anchor="finger_pads", standoff_m=0.003,
              open={**fingers(0.2, 0.3), **RESTING_THUMB}, closed={**fingers(0.4, 1.55), **RESTING_THUMB},
              closing=("FF", "MF", "RF", "LF"), wrap_axis=True)
 _PINCH = dict(groups=("thumb_tip", "index_tip", "middle_tip"), anchor="index_tip", standoff_m=0.0,
               open={**fingers(0.5, 0.5, ("FF", "MF")), **fingers(1.5, 1.5, ("RF", "LF")), **SPREAD_THUMB},
               closed={**fingers(1.2, 1.2, ("FF", "MF")), **fingers(1.5, 1.5, ("RF", "LF")), **OPPOSED_THUMB},
-              closing=("FF", "MF", "TH"))
+              closing=("FF", "MF"))
 ACTION_SHAPES = {
     HANDLE_GRASP: ActionShape(**_POWER),
     WRAP_GRASP: ActionShape(**_POWER),
@@ -108,12 +113,21 @@ ACTION_SHAPES = {
 
 CONTACT_M = metrics.CONTACT_THRESHOLD_M
 CLOSING_LEVELS = 16        # steps from the open to the closed shape
-TOUCH_M = 0.002            # a closing finger stops when it comes this close to the surface
+TOUCH_M = -0.0005         # a closing finger stops when its collision geometry just presses into the surface
+FREE_SPACE_M = 0.03        # a start point needs this much open space along its normal
+WRAP_MARGIN_M = 0.03       # wrapping starts keep this far from the part's ends along its axis
+LOCAL_RADIUS_M = 0.015     # neighbourhood for the local wrap axis and radius
+KNUCKLE_M = 0.095          # palm-frame height of the finger knuckles (MCP) above the palm origin
+FIT_ROLLS = 12              # roll angles tried when fitting the open hand (a multiple of 2)
+FIT_OFFSETS_M = (0.0, 0.003, 0.007, 0.015)  # back-offs along the approach tried when fitting
+FIT_DEPTH_M = 0.002        # a fitted open hand may press this deep (its anchor is placed touching)
+THUMB_GRID = (5, 4, 3, 2, 4)  # grid points per thumb joint, THJ4 … THJ0 (480 postures)
+SELF_PENETRATION_M = 1e-3  # a grasp whose self-penetration energy exceeds this is rejected
 TARGET_POINTS = 256        # target-part points per candidate
 OBJECT_POINTS = 256        # object points tested against the hand primitives
 PENETRATION_POINTS = 512   # hand surface points tested against the object SDF
 WEIGHTS = dict(contact=10.0, penetration=200.0, prior=0.02)
-LEARNING_RATES = dict(trans=1e-3, rot=5e-3, joints=1e-2)
+LEARNING_RATES = dict(trans=3e-4, rot=2e-3, joints=1e-2)  # small steps: refinement, not search
 
 
 @dataclass
@@ -128,6 +142,8 @@ class Candidates:
     action: np.ndarray         # (B,) class the grasp is for
     part: np.ndarray           # (B,) target part index, or the Null parts' indices
     q_open: torch.Tensor       # (B, 24) the action's open shape
+    approach: torch.Tensor     # (B, 3) outward surface normal at the start point
+    anchor: torch.Tensor       # (B, 3) where the action's anchor was placed
 
 
 class GraspSynthesizer:
@@ -148,8 +164,20 @@ class GraspSynthesizer:
         if empty:
             raise ValueError(f"hand surface sample of {len(hand.surface.link)} points has no pad points on "
                              f"{', '.join(empty)}; use more hand points")
-        self.chain_points = {f: torch.nonzero(torch.isin(hand.surface.link, self._links(ls)))[:, 0]
-                             for f, ls in CHAINS.items()}
+        # Clearance uses the collision primitives (not the visual surface): they are what physics sees.
+        self.hand_prims = hand.primitives.select([i for i, k in enumerate(hand.primitives.kinds) if k != "mesh"])
+        self.chain_prims = {f: torch.nonzero(torch.isin(self.hand_prims.link, self._links(ls)))[:, 0]
+                            for f, ls in CHAINS.items()}
+        self.object_points = torch.tensor(points, dtype=torch.float32)[None]
+        thumb = self._links(CHAINS["TH"])
+        self.thumb_prims = self.hand_prims.select(torch.nonzero(torch.isin(self.hand_prims.link, thumb))[:, 0].tolist())
+        self.thumb_pads = self.group_points[self.group_names.index("thumb")]
+        self.finger_pads = torch.nonzero(pad & torch.isin(hand.surface.link, self._links(
+            ("ffmiddle", "ffdistal", "mfmiddle", "mfdistal", "rfmiddle", "rfdistal"))))[:, 0]
+        self.thumb_joints = torch.tensor([hand.joint_names.index(f"THJ{i}") for i in range(4, -1, -1)])
+        lo, hi = hand.lower[self.thumb_joints], hand.upper[self.thumb_joints]
+        axes = [torch.linspace(float(a), float(b), n) for a, b, n in zip(lo, hi, THUMB_GRID)]
+        self.thumb_grid = torch.cartesian_prod(*axes)                   # (G, 5): THJ4 … THJ0
         self.pad_normal = torch.tensor([0.0, -1.0, 0.0])  # the palm faces −y (hoi.shadowhand.surface)
         self.finger_axis = torch.tensor([0.0, 0.0, 1.0])  # fingers point along +z at rest
         every = max(1, len(hand.surface.link) // PENETRATION_POINTS)
@@ -173,18 +201,50 @@ class GraspSynthesizer:
         rows = []
         for action, part, count in requests:
             idx = np.flatnonzero(np.isin(self.part_index, part))
-            for start in idx[_farthest_points(self.points[idx], count, rng)]:
+            pool = self._start_pool(action, idx)
+            for start in pool[_farthest_points(self.points[pool], count, rng)]:
                 rows.append(self._place(action, part, start, idx, rng))
-        trans, rot, q_open, q_closed, targets, groups, actions, parts = zip(*rows)
+        trans, rot, q_open, q_closed, targets, groups, actions, parts, approach, anchor = zip(*rows)
         q_open = torch.stack(q_open)
         return Candidates(torch.stack(trans), matrix_to_rot6d(torch.stack(rot)), self.hand.reduce(q_open),
                           torch.stack(q_closed), torch.stack(targets), torch.stack(groups),
-                          np.array(actions), np.array(parts, dtype=object), q_open)
+                          np.array(actions), np.array(parts, dtype=object), q_open, torch.stack(approach),
+                          torch.stack(anchor))
+
+    def _start_pool(self, action, idx: np.ndarray) -> np.ndarray:
+        """The part points a hand can be placed at: open space in front of them (not an inner wall
+        or a gap), and for wrapping actions away from the part's ends along its axis, so the hand's
+        width stays on the part. Falls back to all the part's points when too few qualify."""
+        x, n = self.points[idx], self.normals[idx]
+        free = ((self.sdf.signed_distance(x + FREE_SPACE_M * n) > 0.6 * FREE_SPACE_M)
+                & (self.sdf.signed_distance(x + 2 * FREE_SPACE_M * n) > 1.2 * FREE_SPACE_M))
+        if ACTION_SHAPES[action].wrap_axis:
+            axis = _principal_axis(x) if len(idx) > 2 else np.array([0.0, 0.0, 1.0])
+            t = (x - x.mean(0)) @ axis
+            half = max(0.0, 0.5 * (t.max() - t.min()) - WRAP_MARGIN_M)
+            free &= np.abs(t - 0.5 * (t.max() + t.min())) <= half + 0.005
+        return idx[free] if free.sum() >= max(4, len(idx) // 20) else idx
+
+    def _wrap_axis(self, start: int, part_idx: np.ndarray) -> tuple[np.ndarray, float]:
+        """The axis the part's surface curls around near `start` (the direction the nearby normals
+        are most perpendicular to; the part's long axis where the patch is flat) and the local radius."""
+        x, n = self.points[start], self.normals[start]
+        near = part_idx[np.linalg.norm(self.points[part_idx] - x, axis=1) < LOCAL_RADIUS_M]
+        dn, dp = self.normals[near] - n, self.points[near] - x
+        w, v = np.linalg.eigh(self.normals[near].T @ self.normals[near] / max(1, len(near)))
+        long_axis = _principal_axis(self.points[part_idx])
+        axis = v[:, 0] if w[0] < 0.5 * w[1] else long_axis - (long_axis @ n) * n
+        radius = float((dp * dn).sum() / max((dn * dn).sum(), 1e-9))
+        return axis / max(np.linalg.norm(axis), 1e-9), float(np.clip(radius, 0.003, 0.1))
 
     def _place(self, action, part, start, part_idx, rng):
         shape = ACTION_SHAPES[action]
         x, n = self.points[start], self.normals[start]
-        axis = _principal_axis(self.points[part_idx])
+        shift = 0.0
+        if shape.wrap_axis:
+            axis, radius = self._wrap_axis(start, part_idx)
+            # the part's far side level with the knuckles, so the fingers curl over it
+            shift = float(np.clip(KNUCKLE_M - 2 * radius - 0.005, 0.0, 0.045))
         if shape.wrap_axis and abs(axis @ n) < 0.9:
             u = np.cross(axis, n)                         # fingers curl around the long axis
         else:
@@ -196,18 +256,22 @@ class GraspSynthesizer:
         q_open, q_closed = self.joints(shape.open), self.joints(shape.closed)
         rest = self.hand.forward_kinematics(torch.zeros(1, 3), torch.eye(3)[None], q_open[None])
         anchor_local = self.hand.surface_points(rest)[0, self.group_points[self.group_names.index(shape.anchor)]].mean(0)
-        trans = torch.tensor(x + n * shape.standoff_m, dtype=torch.float32) - rot @ anchor_local
+        anchor_local = anchor_local + shift * self.finger_axis
+        anchor = torch.tensor(x + n * shape.standoff_m, dtype=torch.float32)
+        trans = anchor - rot @ anchor_local
         targets = self.points[rng.choice(part_idx, TARGET_POINTS, replace=len(part_idx) < TARGET_POINTS)]
         groups = torch.tensor([g in shape.groups for g in self.group_names])
-        return trans, rot, q_open, q_closed, torch.tensor(targets, dtype=torch.float32), groups, action, part
+        return (trans, rot, q_open, q_closed, torch.tensor(targets, dtype=torch.float32), groups, action, part,
+                torch.tensor(n, dtype=torch.float32), anchor)
 
     # -- closing --------------------------------------------------------------------------------------
 
     def close(self, c: Candidates) -> None:
-        """Auto-grasp: each closing finger moves from open towards closed, whole until any of its
-        links comes within TOUCH_M of the object, then with its knuckle (MCP) frozen until the
-        middle or distal phalanx does. Updates c.q_reduced in place."""
+        """Fit the open hand where its collision geometry clears the object (`_fit`), then auto-grasp: each closing finger moves from open towards closed, whole until any of its
+        links comes within TOUCH_M of the object, then with its knuckle (MCP) frozen until the middle
+        or distal phalanx does. Updates c.trans, c.rot6d and c.q_reduced in place."""
         h = self.hand
+        self._fit(c)
         closes = {f: torch.tensor([f in ACTION_SHAPES[a].closing for a in c.action]) for f in CHAINS}
         q = c.q_open.clone()
         for stage in ("whole", "distal"):
@@ -218,24 +282,105 @@ class GraspSynthesizer:
                 joints = torch.tensor([n.startswith(finger) and n not in frozen for n in h.joint_names])
                 share = torch.where(closes[finger], level, torch.zeros_like(level))[:, None]   # (B, 1)
                 q = torch.where(joints, q + share * (c.prior - q), q)
+        q = self._place_thumb(c, q)
         c.q_reduced = h.reduce(h.couple(q))
+
+    def _place_thumb(self, c: Candidates, q: torch.Tensor) -> torch.Tensor:
+        """For actions that need the thumb, the thumb posture (from a grid over its 5 joints) whose pads
+        come closest to the target part while its collision geometry stays out of the object. Closing
+        the thumb along one path misses the object more often than not: its joints swing it on a cone."""
+        needs = torch.tensor([bool(set(ACTION_SHAPES[a].groups) & {"thumb", "thumb_tip"}) for a in c.action])
+        if not needs.any():
+            return q
+        h, grid = self.hand, self.thumb_grid                               # grid: (G, 5)
+        rows = torch.nonzero(needs)[:, 0]
+        B, G = len(rows), len(grid)
+        trial = q[rows].repeat_interleave(G, 0)                           # (B G, 24)
+        trial[:, self.thumb_joints] = grid.repeat(B, 1)
+        rot = rot6d_to_matrix(c.rot6d[rows]).repeat_interleave(G, 0)
+        with torch.no_grad():
+            poses = h.forward_kinematics(c.trans[rows].repeat_interleave(G, 0), rot, trial)
+            pads = _place(poses, h.surface.link[self.thumb_pads], h.surface.points[self.thumb_pads])  # (B G, P, 3)
+            targets = c.targets[rows, ::4].repeat_interleave(G, 0)
+            gap, nearest = (torch.cdist(pads, targets).amin(2) + self.sdf(pads).abs()).min(1)   # (B G,)
+            gap = gap.view(B, G)
+            thumb_contact = pads[torch.arange(B * G), nearest].view(B, G, 3)
+            fingers = _place(poses[::G], h.surface.link[self.finger_pads], h.surface.points[self.finger_pads])
+            spread = (thumb_contact - fingers.mean(1)[:, None]).norm(dim=2)                        # (B, G)
+            near = self.object_points[:, ::8].expand(B * G, -1, -1)
+            clear = collision.primitive_distances(self.thumb_prims, poses, near).amin(1).amin(1).view(B, G)
+        # Touching postures first, and among them the one that opposes the fingers most (a thumb
+        # beside the index holds nothing); else the nearest.
+        free = clear > TOUCH_M
+        touching = free & (gap < CONTACT_M - 0.002)
+        score = torch.where(touching, -spread, gap)
+        score = torch.where(free & (touching == touching.any(1, keepdim=True)), score, torch.full_like(score, float("inf")))
+        best = self._free_of_self_collision(c, rows, q, score)
+        found = torch.isfinite(score[torch.arange(B), best])
+        q = q.clone()
+        q[rows[found][:, None], self.thumb_joints[None]] = grid[best[found]]
+        return q
+
+    def _free_of_self_collision(self, c: Candidates, rows, q, score, k: int = 8) -> torch.Tensor:
+        """Per row, the best-scoring of its k best thumb postures that does not hit the rest of the hand
+        (checked on k only: the self-collision test costs as much as the whole grid search)."""
+        B, h = len(rows), self.hand
+        top = score.topk(k, dim=1, largest=False).indices                             # (B, k)
+        trial = q[rows].repeat_interleave(k, 0)
+        trial[:, self.thumb_joints] = self.thumb_grid[top.reshape(-1)]
+        with torch.no_grad():
+            poses = h.forward_kinematics(c.trans[rows].repeat_interleave(k, 0),
+                                         rot6d_to_matrix(c.rot6d[rows]).repeat_interleave(k, 0), trial)
+            hits = (h.self_penetration(poses) > SELF_PENETRATION_M).view(B, k)
+        first = torch.where(hits.all(1), torch.zeros(B, dtype=torch.long), (~hits).float().argmax(1))
+        return top[torch.arange(B), first]
+
+    def _clearance(self, trans, rot, q, every: int = 1) -> torch.Tensor:
+        """(N,) or per-link: signed distance from the object's points to the hand primitives,
+        (N, K) for N poses: the smallest over the object points, per primitive."""
+        with torch.no_grad():
+            poses = self.hand.forward_kinematics(trans, rot, q)
+            pts = self.object_points[:, ::every].expand(len(trans), -1, -1)
+            return collision.primitive_distances(self.hand_prims, poses, pts).amin(1)   # (N, K)
+
+    def _fit(self, c: Candidates) -> None:
+        """Roll the open hand about the approach axis through its anchor, and back it off along the
+        approach by the least of FIT_OFFSETS_M, to the pose whose collision geometry clears the object
+        most. Rolling comes first so that the anchor keeps its contact; wrapping hands may only turn
+        half-way (their fingers must stay across the part's axis). Updates c.trans and c.rot6d."""
+        B, R, O = len(c.action), FIT_ROLLS, len(FIT_OFFSETS_M)
+        angle = torch.arange(R) * (2 * np.pi / R)                                      # (R,)
+        wrap = torch.tensor([ACTION_SHAPES[a].wrap_axis for a in c.action])
+        allowed = ~wrap[:, None] | (torch.arange(R) % (R // 2) == 0)[None]             # (B, R)
+        spin = _axis_angle(c.approach[:, None].expand(B, R, 3), angle[None].expand(B, R))  # (B, R, 3, 3)
+        rot = spin @ rot6d_to_matrix(c.rot6d)[:, None]                                # (B, R, 3, 3)
+        trans = c.anchor[:, None] + (spin @ (c.trans - c.anchor)[:, None, :, None])[..., 0]    # (B, R, 3)
+        offsets = torch.tensor(FIT_OFFSETS_M)
+        trans = trans[:, :, None] + offsets[None, None, :, None] * c.approach[:, None, None]   # (B, R, O, 3)
+        rot = rot[:, :, None].expand(B, R, O, 3, 3)
+        q = c.q_open[:, None, None].expand(B, R, O, -1)
+        clear = self._clearance(trans.reshape(-1, 3), rot.reshape(-1, 3, 3), q.reshape(B * R * O, -1),
+                                every=4).amin(1).view(B, R, O)
+        clear = torch.where(allowed[:, :, None], clear, torch.full_like(clear, -np.inf))
+        ok = (clear > -FIT_DEPTH_M).any(1)                                             # (B, O)
+        first = torch.where(ok.any(1), ok.float().argmax(1), torch.full((B,), O - 1))
+        roll = clear[torch.arange(B), :, first].argmax(1)
+        c.trans = trans[torch.arange(B), roll, first]
+        c.rot6d = matrix_to_rot6d(rot[torch.arange(B), roll, first])
 
     def _first_contact(self, c: Candidates, q: torch.Tensor, moving: torch.Tensor) -> dict[str, torch.Tensor]:
         """Per finger, the largest share s of the way from q to the closed shape (moving joints only)
-        at which the finger is still clear of the object: {finger: (B,) in [0, 1]}."""
-        h = self.hand
+        at which the finger's collision geometry is still clear of the object: {finger: (B,) in [0, 1]}."""
         B, K = len(q), CLOSING_LEVELS
         s = torch.linspace(0, 1, K)
         path = q[:, None] + s[None, :, None] * ((c.prior - q) * moving)[:, None]          # (B, K, 24)
-        with torch.no_grad():
-            poses = h.forward_kinematics(c.trans.repeat_interleave(K, 0),
-                                         rot6d_to_matrix(c.rot6d).repeat_interleave(K, 0), h.couple(path.reshape(B * K, -1)))
-            out = {}
-            for finger, idx in self.chain_points.items():
-                points = _place(poses, h.surface.link[idx], h.surface.points[idx])  # (B K, P_f, 3)
-                blocked = (self.sdf(points).amin(1) < TOUCH_M).view(B, K)
-                first = torch.where(blocked.any(1), blocked.float().argmax(1), torch.full((B,), K))
-                out[finger] = s[(first - 1).clamp(min=0)]
+        clear = self._clearance(c.trans.repeat_interleave(K, 0), rot6d_to_matrix(c.rot6d).repeat_interleave(K, 0),
+                                self.hand.couple(path.reshape(B * K, -1)), every=2)       # (B K, K_prims)
+        out = {}
+        for finger, prims in self.chain_prims.items():
+            blocked = (clear[:, prims].amin(1) < TOUCH_M).view(B, K)
+            first = torch.where(blocked.any(1), blocked.float().argmax(1), torch.full((B,), K))
+            out[finger] = s[(first - 1).clamp(min=0)]
         return out
 
     # -- optimisation ---------------------------------------------------------------------------------
@@ -277,7 +422,8 @@ class GraspSynthesizer:
         pen_object = (-h.signed_distance(object_points.expand(len(q), -1, -1), poses, forearm=False)
                       ).clamp(min=0).sum(1)
         prior = ((q - c.prior) ** 2).sum(1)
-        total = (WEIGHTS["contact"] * contact + WEIGHTS["penetration"] * (pen_hand + pen_object)
+        pen_self = h.self_penetration(poses)                          # (B,)
+        total = (WEIGHTS["contact"] * contact + WEIGHTS["penetration"] * (pen_hand + pen_object + pen_self)
                  + WEIGHTS["prior"] * prior)
         return {"total": total, "contact": contact, "penetration": pen_hand + pen_object}
 
@@ -301,6 +447,15 @@ def _farthest_points(points: np.ndarray, count: int, rng: np.random.Generator) -
 def _principal_axis(points: np.ndarray) -> np.ndarray:
     centred = points - points.mean(0)
     return np.linalg.svd(centred, full_matrices=False)[2][0]
+
+
+def _axis_angle(axis: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """Rotation matrices (..., 3, 3) about unit axes (..., 3) by angles (...) (Rodrigues)."""
+    x, y, z = axis.unbind(-1)
+    zero = torch.zeros_like(x)
+    k = torch.stack([zero, -z, y, z, zero, -x, -y, x, zero], -1).view(*axis.shape[:-1], 3, 3)
+    s, c = torch.sin(angle)[..., None, None], torch.cos(angle)[..., None, None]
+    return torch.eye(3) + s * k + (1 - c) * (k @ k)
 
 
 def _rotate(v: np.ndarray, axis: np.ndarray, angle: float) -> np.ndarray:
@@ -364,10 +519,10 @@ def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarra
             reason = "too few fingers on the target part"
         elif volume > max_penetration_cm3:
             reason = "penetration"
-        elif self_pen[b] > 1e-3:
+        elif self_pen[b] > SELF_PENETRATION_M:
             reason = "self-penetration"
         elif c.action[b] in holding:
-            result = simulator.test(shapes[b])
+            result = simulator.test(shapes[b], give_up_cm=max_displacement_cm)
             displacement, held = float(result.displacement_cm[0]), result.held(max_displacement_cm)
             if not held:
                 reason = "not held in all 6 gravity directions"
