@@ -19,8 +19,14 @@ NULL, HANDLE_GRASP, NO_GRASP, PRESS, LIFT, WRAP_GRASP, TWIST, SUPPORT, PULL, LEV
 
 # The eight actions a part can afford (every class but Null and No-grasp).
 ACTIONS: tuple[int, ...] = (HANDLE_GRASP, PRESS, LIFT, WRAP_GRASP, TWIST, SUPPORT, PULL, LEVER)
-# Actions whose grasp must hold the object against gravity (GraspTTA / DexGraspNet tests apply).
-HOLDING_ACTIONS: tuple[int, ...] = (HANDLE_GRASP, WRAP_GRASP, TWIST, LIFT, PULL)
+# Force-closure grasps: they must hold the object against gravity from all 6 directions
+# (DexGraspNet's test; GraspTTA's displacement).
+HOLDING_ACTIONS: tuple[int, ...] = (HANDLE_GRASP, WRAP_GRASP)
+# Hook grasps carry the object hanging from the fingers: gravity along the pull, one direction (a hook
+# has no opposing contact, so no hook passes the 6-direction test, however well it is placed).
+HOOK_ACTIONS: tuple[int, ...] = (LIFT, PULL)
+# Press, Support, Lever and Twist act on an object that something else holds (a table, the other hand
+# round the bottle): they are judged on contact and penetration only.
 
 CATEGORIES: tuple[str, ...] = (
     "bag", "bottle", "dispenser", "earphone", "faucet", "handle-bottle", "jar",

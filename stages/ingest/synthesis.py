@@ -27,7 +27,8 @@ index). Optimising from random poses alone ends in local minima with fingers sho
 (measured on a mug: 0 of 36 candidates had 3 fingers on the target after 300 steps).
 
 Then each grasp is judged on the exact geometry: fingers on the target part, penetration volume
-(hoi.metrics), self-penetration, and for holding actions the physics test (hoi.physics).
+(hoi.metrics), self-penetration, and in physics (hoi.physics): holding actions against gravity from 6
+directions, hooks hanging from the fingers (schemas.taxonomy says which actions are which).
 """
 from __future__ import annotations
 
@@ -39,7 +40,8 @@ import torch
 from hoi import metrics
 from hoi.shadowhand import ShadowHand, collision
 from hoi.shadowhand.rotations import matrix_to_rot6d, rot6d_to_matrix
-from schemas.taxonomy import (HANDLE_GRASP, LEVER, LIFT, NULL, PRESS, PULL, SUPPORT, TWIST, WRAP_GRASP)
+from schemas.taxonomy import (HANDLE_GRASP, HOLDING_ACTIONS, HOOK_ACTIONS, LEVER, LIFT, NULL, PRESS, PULL, SUPPORT,
+                              TWIST, WRAP_GRASP)
 
 # Pad-point groups, by the links they lie on.
 FINGER_LINKS = {
@@ -123,6 +125,8 @@ FIT_OFFSETS_M = (0.0, 0.003, 0.007, 0.015)  # back-offs along the approach tried
 FIT_DEPTH_M = 0.002        # a fitted open hand may press this deep (its anchor is placed touching)
 THUMB_GRID = (5, 4, 3, 2, 4)  # grid points per thumb joint, THJ4 … THJ0 (480 postures)
 SELF_PENETRATION_M = 1e-3  # a grasp whose self-penetration energy exceeds this is rejected
+HOOK_MAX_DISPLACEMENT_CM = 50.0  # a hanging object swings its centre of mass under the hook by up to
+                                # its own size (a bag: 10–30 cm, measured); a dropped one falls ~490 cm in 1 s
 TARGET_POINTS = 256        # target-part points per candidate
 OBJECT_POINTS = 256        # object points tested against the hand primitives
 PENETRATION_POINTS = 512   # hand surface points tested against the object SDF
@@ -171,7 +175,7 @@ class GraspSynthesizer:
         self.object_points = torch.tensor(points, dtype=torch.float32)[None]
         thumb = self._links(CHAINS["TH"])
         self.thumb_prims = self.hand_prims.select(torch.nonzero(torch.isin(self.hand_prims.link, thumb))[:, 0].tolist())
-        self.thumb_pads = self.group_points[self.group_names.index("thumb")]
+        self.thumb_pads = self.group_points[self.group_names.index("thumb_tip")]  # counts for "thumb" too
         self.finger_pads = torch.nonzero(pad & torch.isin(hand.surface.link, self._links(
             ("ffmiddle", "ffdistal", "mfmiddle", "mfdistal", "rfmiddle", "rfdistal"))))[:, 0]
         self.thumb_joints = torch.tensor([hand.joint_names.index(f"THJ{i}") for i in range(4, -1, -1)])
@@ -484,9 +488,9 @@ class Verdict:
 
 
 def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarray, simulator,
-          holding: set[int], max_penetration_cm3: float,
-          max_displacement_cm: float) -> list[Verdict]:
-    """Check each optimised grasp on the exact geometry (and in physics for holding actions)."""
+          max_penetration_cm3: float, max_displacement_cm: float) -> list[Verdict]:
+    """Check each optimised grasp on the exact geometry, and in physics: holding actions against
+    gravity from 6 directions, hooks with gravity pulling the object off the fingers (−approach)."""
     from scipy.spatial import cKDTree
 
     from hoi.physics import HandShapes
@@ -521,11 +525,17 @@ def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarra
             reason = "penetration"
         elif self_pen[b] > SELF_PENETRATION_M:
             reason = "self-penetration"
-        elif c.action[b] in holding:
+        elif c.action[b] in HOLDING_ACTIONS:
             result = simulator.test(shapes[b], give_up_cm=max_displacement_cm)
             displacement, held = float(result.displacement_cm[0]), result.held(max_displacement_cm)
             if not held:
                 reason = "not held in all 6 gravity directions"
+        elif c.action[b] in HOOK_ACTIONS:
+            pull = -c.approach[b].numpy()[None].astype(float)
+            result = simulator.test(shapes[b], directions=pull, give_up_cm=HOOK_MAX_DISPLACEMENT_CM)
+            displacement = float(result.displacement_cm[0])
+            if not (result.contact_kept.all() and displacement < HOOK_MAX_DISPLACEMENT_CM):
+                reason = "not carried hanging from the hook"
         verdicts.append(Verdict(reason == "", reason, contact, volume, displacement, held))
     return verdicts
 

@@ -8,7 +8,7 @@ from collections import Counter
 import numpy as np
 
 from schemas.ingest import POOLS, SPLITS
-from schemas.taxonomy import AFFORDANCES, CATEGORIES, HOLDING_ACTIONS, NO_GRASP, NULL
+from schemas.taxonomy import AFFORDANCES, CATEGORIES, HOLDING_ACTIONS, HOOK_ACTIONS, NO_GRASP, NULL
 
 NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the object: near, not touching
 
@@ -65,8 +65,7 @@ def build_instance(shard) -> dict:
     voxels = voxels[sdf.contains(voxels)]
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
     try:
-        verdicts = judge(synth, grasp, candidates, voxels, simulator, set(HOLDING_ACTIONS),
-                         p.max_penetration_cm3, p.max_displacement_cm)
+        verdicts = judge(synth, grasp, candidates, voxels, simulator, p.max_penetration_cm3, p.max_displacement_cm)
     finally:
         simulator.close()
     chosen = _choose(candidates, grasp, verdicts, p)
@@ -190,11 +189,15 @@ def metrics(objects: list[dict], samples: list[dict], results: list[dict], seed:
         name, reason = key.split("|")
         out[f"rejected_{name}_{reason.replace(' ', '_')}"] = n
     holding = [s for s in samples if label(s) in HOLDING_ACTIONS]
+    hooks = [s for s in samples if label(s) in HOOK_ACTIONS]
     grasps = [s for s in samples if label(s) != NO_GRASP]
     if holding:
         d = np.array([s["sim_displacement_cm"] for s in holding])
         out.update(sim_displacement_median_cm=float(np.median(d)), sim_displacement_p90_cm=float(np.percentile(d, 90)),
                    held_6dir_share_of_holding=float(np.mean([s["held_6dir"] for s in holding])))
+    if hooks:
+        d = np.array([s["sim_displacement_cm"] for s in hooks])
+        out.update(hook_displacement_median_cm=float(np.median(d)), hook_displacement_p90_cm=float(np.percentile(d, 90)))
     if grasps:
         v = np.array([s["penetration_volume_cm3"] for s in grasps])
         out.update(penetration_volume_median_cm3=float(np.median(v)), penetration_volume_p90_cm3=float(np.percentile(v, 90)))
