@@ -9,10 +9,10 @@ STAMP := $(VENV)/.installed
 # Shared libraries that pip cannot bring, with the Debian package that brings each.
 SYSTEM_LIBS := libusb-1.0.so.0:libusb-1.0-0
 # One make target per stage, named after it with dashes; added as stages land.
-STAGES := ingest
+STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance
 RUN = $(GRASPLINE) run --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
-.PHONY: setup system all test bench status gc lock verify dag $(STAGES)
+.PHONY: setup system all test bench status gc lock verify dag $(STAGES) review-simulate
 
 setup: $(STAMP)
 
@@ -30,9 +30,13 @@ system:
 	    echo "installing system packages:$$missing"; \
 	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
 	  else echo "graspline needs system packages:$$missing -- run: sudo apt-get install -y$$missing"; exit 1; fi; fi
+	@command -v chromium >/dev/null || { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	  echo "installing system package: chromium (headless browser for the validation-sheet test)"; \
+	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
+	  else echo "the validation-sheet browser test needs chromium (skipped without it) -- run: sudo apt-get install -y chromium"; fi; }
 
 all: setup
-	$(GRASPLINE) run --profile $(PROFILE) $(ARGS)
+	$(RUN)
 
 $(STAGES): setup
 	$(RUN) $(subst -,_,$@)
@@ -57,3 +61,16 @@ dag: setup
 
 gc: setup
 	$(GRASPLINE) gc $(ARGS)
+
+# Fill the next round's verdicts from the sealed truth (synthetic world only; annotator "SIMULATED …").
+review-simulate: setup
+	$(VENV)/bin/python -m stages.pseudo_label.simulate_review --profile $(PROFILE) $(ARGS)
+
+# The image branch: Table 1's rows (pathways x size head, and one view per object) as action_affordance
+# runs, then a table of their cross-validated figures; simulated verdicts on the segmentation sheet.
+.PHONY: ablation review-simulate-images
+ablation: setup
+	$(VENV)/bin/python -m stages.action_affordance.ablation --profile $(PROFILE) $(ARGS)
+
+review-simulate-images: setup
+	$(VENV)/bin/python -m stages.action_segmentation.simulate --profile $(PROFILE) $(ARGS)

@@ -5,11 +5,14 @@
     objects/points.npy             (n_objects, P, 3) float32 surface points, row order = objects.parquet
     objects/normals.npy            (n_objects, P, 3) float32
     objects/part_index.npy         (n_objects, P) int16: index into the object's parts
-    objects/point_label.npy        (n_objects, P) int16: AffordPose-style per-point label (part's primary affordance)
+    objects/point_label.npy        (n_objects, P) int16: AffordPose-style per-point label (part's primary
+                                   affordance); UNLABELLED where a dataset has no per-point labels
+    objects/sources.json           dataset sources only: per object_id, the dataset's own identifiers
     samples/samples.parquet        one row per sample (SAMPLE_COLUMNS), row order = the arrays' order
     samples/hand_points-<s>.npy    (n, H, 3) float32 hand surface points, object frame, shard s
     samples/keypoints-<s>.npy      (n, 21, 3) float32 hand keypoints (hoi.shadowhand KEYPOINT_NAMES order)
-    sealed/truth.parquet           sample_id, label of the unlabelled pool: evaluation only (`sealed_truth`)
+    sealed/truth.parquet           sample_id, label of the unlabelled pool: evaluation only (`sealed_truth`);
+                                   UNLABELLED for datasets that carry no class (OakInk, GRAB, HO-3D)
     previews/                      renders for people; no stage reads them
 
 Samples are in the object frame: the object never moves, the hand is posed around it.
@@ -36,7 +39,7 @@ UNLABELLED = -1  # `label` of a sample whose class is not known to training code
 
 OBJECT_COLUMNS = {
     "object_id": "string", "category": "string", "pool": "string", "split": "string",
-    "params_json": "string",          # the instance's generator parameters
+    "params_json": "string",          # the synthetic instance's generator parameters ({} for datasets)
     "part_names_json": "string",      # list of part names, in part-index order
     "part_affordances_json": "string",  # list per part of AffordPose ids it affords
     "mesh": "string",                 # path of the mesh inside the artifact
@@ -47,7 +50,8 @@ SAMPLE_COLUMNS = {
     "hand_model": "string",           # "shadowhand" | "mano" | "graspit16"
     "label": "int16",                 # affordance class, or UNLABELLED in the unlabelled pool
     "target_part": "string",          # the part the grasp was made for ("" for No-grasp)
-    "hand_pose_json": "string",       # the hand model's parameters (ShadowHand: root_pos, root_rot6d, q)
+    "hand_pose_json": "string",       # the hand model's parameters; keys per model in hoi/hands.py
+                                      # (ShadowHand: root_trans, root_rot (3×3), q)
     "shard": "int32", "row": "int32",  # where its arrays are: samples/*-<shard>.npy, row
     "sim_displacement_cm": "float32", "penetration_volume_cm3": "float32",
     "contact": "bool", "held_6dir": "bool",
