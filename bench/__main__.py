@@ -7,7 +7,7 @@ import sys
 import time
 from pathlib import Path
 
-BENCHMARKS = ("engine",)
+BENCHMARKS = ("engine", "ingest", "importers", "pseudo_label", "point_affordance", "image_branch")
 RESULTS = Path(__file__).with_name("results")
 
 

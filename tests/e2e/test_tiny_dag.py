@@ -1,36 +1,12 @@
-"""The whole DAG on the tiny profile, end to end, through the CLI."""
+"""The whole DAG on the tiny profile, end to end, through the CLI (built once in conftest.py)."""
 import json
-import os
-import subprocess
-import sys
-from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
-import pytest
 
 from schemas import ingest as layout
 from schemas.taxonomy import CATEGORIES
-
-REPO = Path(__file__).resolve().parents[2]
-
-
-def graspline(*args, store):
-    env = {k: v for k, v in os.environ.items() if k not in ("GRASPLINE_STAGES", "GRASPLINE_STORE")}
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args, "--profile", "tiny", "--store", str(store)],
-                          env=env, cwd=REPO, capture_output=True, text=True, check=True)
-
-
-@pytest.fixture(scope="module")
-def store(tmp_path_factory):
-    store = tmp_path_factory.mktemp("store")
-    graspline("run", store=store)
-    return store
-
-
-def artifact(store, stage):
-    key = json.loads((store / stage / "current.json").read_text())["tiny"]
-    return store / stage / key
+from tests.e2e.dag import artifact, graspline
 
 
 def test_second_run_is_a_no_op_and_verify_passes(store):

@@ -1,0 +1,317 @@
+"""pseudo_label: the 3σ rule, verdict files, the joint cloud, the classifier, and the stage on a toy world."""
+import csv
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch
+
+from pipeline.progress import Logger
+from schemas import pseudo_label as layout
+from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
+from stages.pseudo_label import cloud, filtering, verdicts
+from stages.pseudo_label.model import PointBertClassifier
+from stages.pseudo_label.params import PseudoLabelParams
+from tests.stages.toy_ingest import CLASSES, TOY, make_toy_ingest, run_stage
+
+
+
+def one_hot_probs(predicted, confidence):
+    probs = np.full((len(predicted), NUM_CLASSES), 0.0)
+    probs[np.arange(len(predicted)), predicted] = confidence
+    return probs
+
+
+# -- the confidence rule --------------------------------------------------------------------------
+
+def test_sigma_rule_threshold_is_mean_minus_k_std_of_correct_val_confidences_per_class():
+    conf = np.array([0.9, 0.8, 0.7, 0.95, 0.99, 0.3])
+    predicted = np.array([1, 1, 1, 5, 5, 1])
+    truth = np.array([1, 1, 1, 5, 5, 5])  # the last one is wrong: it does not count
+    limits = filtering.thresholds(PseudoLabelParams(min_val_per_class=2), NUM_CLASSES, one_hot_probs(predicted, conf), truth)
+    assert limits[1].source == "class" and limits[1].n == 3
+    assert limits[1].value == pytest.approx(0.8 - 3 * 0.1)
+    assert limits[5].value == pytest.approx(0.97 - 3 * np.std([0.95, 0.99], ddof=1))
+
+
+def test_classes_without_enough_val_predictions_use_the_pooled_statistics_then_the_fallback():
+    conf, predicted = np.array([0.9, 0.8, 0.7, 0.6]), np.array([1, 1, 1, 5])
+    params = PseudoLabelParams(min_val_per_class=3, fallback_threshold=0.77)
+    limits = filtering.thresholds(params, NUM_CLASSES, one_hot_probs(predicted, conf), predicted)
+    pooled = np.mean(conf) - 3 * np.std(conf, ddof=1)
+    assert limits[1].source == "class"
+    assert limits[5].source == limits[0].source == "pooled" and limits[5].value == pytest.approx(pooled)
+    few = filtering.thresholds(params, NUM_CLASSES, one_hot_probs(predicted[:2], conf[:2]), predicted[:2])
+    assert {t.source for t in few} == {"fallback"} and {t.value for t in few} == {0.77}
+
+
+def test_accept_compares_each_prediction_with_its_own_class_threshold():
+    limits = [filtering.Threshold(0.5, "fixed", 0)] * NUM_CLASSES
+    limits[3] = filtering.Threshold(0.95, "class", 5)
+    probs = one_hot_probs(np.array([3, 3, 4]), np.array([0.9, 0.96, 0.6]))
+    assert filtering.accept(probs, limits).tolist() == [False, True, True]
+
+
+def test_rule_all_accepts_everything_and_rule_fixed_uses_its_threshold():
+    probs = one_hot_probs(np.array([0, 2]), np.array([0.11, 0.5]))
+    everything = filtering.thresholds(PseudoLabelParams(rule="all"), NUM_CLASSES, probs, np.array([0, 2]))
+    assert filtering.accept(probs, everything).all()
+    fixed = filtering.thresholds(PseudoLabelParams(rule="fixed", fixed_threshold=0.4), NUM_CLASSES, probs, np.array([0, 2]))
+    assert filtering.accept(probs, fixed).tolist() == [False, True]
+
+
+def test_unknown_rule_is_refused_with_the_value():
+    with pytest.raises(ValueError, match="'5sigma'"):
+        PseudoLabelParams(rule="5sigma")
+
+
+def test_wilson_interval_matches_the_textbook_values():
+    assert verdicts.wilson(8, 10) == pytest.approx((0.4902, 0.9433), abs=1e-4)
+    assert verdicts.wilson(0, 0) == (0.0, 1.0)
+    assert verdicts.wilson(5, 5)[1] == 1.0
+
+
+# -- verdict files ----------------------------------------------------------------------------------
+
+SHEET = {"mug-u000-001": 1, "mug-u000-002": 5, "pot-u001-000": 7}
+HEADER = "sample_id,verdict,corrected_label,annotator,created_at\n"
+
+
+def write(tmp_path, text, name="round-1.csv"):
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def test_verdict_file_rows_are_read_with_names_or_ids_and_unreviewed_rows_skipped(tmp_path):
+    path = write(tmp_path, HEADER + "mug-u000-001,correct,,ann,2026-12-13T10:00:00Z\n"
+                                    "mug-u000-002,wrong,Support,ann,\n"
+                                    "pot-u001-000,,,,\n")
+    rows = verdicts.read_round(path, SHEET)
+    assert [(v.sample_id, v.verdict, v.corrected_label) for v in rows] == [
+        ("mug-u000-001", "correct", None), ("mug-u000-002", "wrong", 7)]
+    assert verdicts.parse_label("9") == 9 and verdicts.parse_label("wrap-grasp") == 5
+
+
+@pytest.mark.parametrize("body, line, field, words", [
+    ("nope-000,correct,,ann,\n", 2, "sample_id", "not on this round's sheet"),
+    ("mug-u000-001,correct,,ann,\nmug-u000-001,wrong,,ann,\n", 3, "sample_id", "duplicated (first on line 2)"),
+    ("mug-u000-001,wrong,Grab,ann,\n", 2, "corrected_label", "'Grab' is not a class"),
+    ("mug-u000-001,wrong,12,ann,\n", 2, "corrected_label", "'12' is not a class"),
+    ("mug-u000-001,wrong,Handle-grasp,ann,\n", 2, "corrected_label", "the predicted class itself"),
+    ("mug-u000-001,correct,Press,ann,\n", 2, "corrected_label", "only a 'wrong' verdict"),
+    ("mug-u000-001,maybe,,ann,\n", 2, "verdict", "'maybe'"),
+    ("mug-u000-001,correct,,,\n", 2, "annotator", "empty"),
+    ("mug-u000-001,correct,,ann,yesterday\n", 2, "created_at", "ISO 8601"),
+])
+def test_malformed_verdict_rows_name_the_file_line_and_field(tmp_path, body, line, field, words):
+    path = write(tmp_path, HEADER + body)
+    with pytest.raises(verdicts.VerdictError) as e:
+        verdicts.read_round(path, SHEET)
+    message = str(e.value)
+    assert message.startswith(f"{path}: line {line}: field '{field}'") and words in message
+
+
+def test_verdict_file_without_a_required_column_is_refused(tmp_path):
+    path = write(tmp_path, "sample_id,verdict\nmug-u000-001,correct\n")
+    with pytest.raises(verdicts.VerdictError, match=r"line 1: missing column\(s\) corrected_label, annotator, created_at"):
+        verdicts.read_round(path, SHEET)
+
+
+def test_verdict_folder_lists_rounds_and_refuses_other_csv_names(tmp_path):
+    assert verdicts.find_rounds(tmp_path / "absent") == {}
+    write(tmp_path, HEADER, "round-2.csv")
+    (tmp_path / "README.md").write_text("notes")
+    assert verdicts.find_rounds(tmp_path) == {2: tmp_path / "round-2.csv"}
+    write(tmp_path, HEADER, "round-two.csv")
+    with pytest.raises(verdicts.VerdictError, match="round-two.csv: not a verdict file name"):
+        verdicts.find_rounds(tmp_path)
+
+
+# -- the joint cloud and the classifier ---------------------------------------------------------------
+
+def test_canonical_frame_is_object_centred_and_scaled_with_a_hand_channel():
+    rng = np.random.default_rng(0)
+    obj, hand = rng.normal(size=(100, 3)), rng.normal(size=(50, 3)) + 2
+    a = cloud.canonicalise(obj, hand)
+    b = cloud.canonicalise(obj * 3 + 7, hand * 3 + 7)    # the same scene moved and scaled
+    assert a.shape == (150, 4) and np.allclose(a, b, atol=1e-5)
+    assert np.abs(a[:100, :3]).max() <= 1 + 1e-6 and a[:100, 3].sum() == 0 and a[100:, 3].all()
+
+
+def test_sampling_and_grouping_have_point_bert_shapes_and_are_deterministic():
+    cloud_ = np.random.default_rng(1).normal(size=(500, 4)).astype(np.float32)
+    sampled, groups, centres = cloud.sample_and_group(cloud_, 128, 16, 8)
+    assert sampled.shape == (128, 4) and groups.shape == (16, 8, 4) and centres.shape == (16, 3)
+    assert np.allclose(groups[:, 0, :3], 0)  # each centre is its own nearest neighbour
+    again = cloud.sample_and_group(cloud_, 128, 16, 8)
+    assert all(np.array_equal(x, y) for x, y in zip((sampled, groups, centres), again))
+
+
+def test_classifier_gives_logits_per_class_and_ignores_the_order_of_groups():
+    torch.manual_seed(0)
+    model = PointBertClassifier.from_params(PseudoLabelParams(**{k: TOY[k] for k in
+                                            ("width", "depth", "heads", "token_hidden", "head_hidden")}), NUM_CLASSES).eval()
+    groups, centres = torch.randn(3, 8, 8, 4), torch.randn(3, 8, 3)
+    order = torch.randperm(8)
+    with torch.no_grad():
+        logits = model(groups, centres)
+        assert logits.shape == (3, NUM_CLASSES)
+        assert torch.allclose(logits, model(groups[:, order], centres[:, order]), atol=1e-5)
+
+
+# -- the stage on a toy world ---------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def toy(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("toy")
+    ingest = make_toy_ingest(tmp / "ingest")
+    out, metrics = run_stage(tmp, ingest, tmp / "no-reviews")
+    return tmp, ingest, out, metrics
+
+
+def test_stage_writes_a_label_for_every_sample_in_the_contract(toy):
+    _, ingest, out, _ = toy
+    table = pq.read_table(out / layout.LABELS_TABLE)
+    assert table.column_names == list(layout.LABEL_COLUMNS)
+    samples = pq.read_table(ingest / "samples/samples.parquet").to_pylist()
+    labels = layout.read_labels(out)
+    assert list(labels) == [s["sample_id"] for s in samples]
+    for s in samples:
+        label, status = labels[s["sample_id"]]
+        assert status in layout.STATUSES
+        if s["pool"] == "labelled":
+            assert (label, status) == (s["label"], "labelled")
+        else:
+            assert (status == "unresolved") == (label == -1)
+
+
+def test_toy_classes_are_learnt_and_accepted_labels_are_measured_against_the_truth(toy):
+    _, _, out, m = toy
+    assert m["accuracy_test"] >= 0.9
+    assert m["accepted"] + m["unresolved"] == m["unlabelled"] == 24
+    assert m["coverage"] == pytest.approx(m["accepted"] / 24) and m["accepted"] > 0
+    assert 0 <= m["precision_accepted"] <= 1 and m["baseline_accept_all_coverage"] == 1.0
+    rounds = json.loads((out / layout.ROUNDS).read_text())
+    assert len(rounds["rounds"]) == m["rounds"] and rounds["stop"]
+    for t in rounds["rounds"][0]["thresholds"]:
+        assert m[f"round1_threshold_class{t['class']}"] == t["value"]
+        assert t["source"] in filtering.SOURCES
+    assert {t["source"] for t in rounds["rounds"][0]["thresholds"] if t["class"] not in CLASSES} <= {"pooled", "fallback"}
+    assert (out / layout.CONFUSION_PNG).stat().st_size > 0
+
+
+def test_each_round_writes_a_sheet_of_its_accepted_samples(toy):
+    _, _, out, m = toy
+    labels = layout.read_labels(out)
+    first = list(csv.DictReader(open(out / layout.SHEET_CSV.format(round=1))))
+    assert len(first) == min(TOY["sheet_size"], m["round1_accepted_new"])
+    for row in first:
+        label, status = labels[row["sample_id"]]
+        assert status == "pseudo" and AFFORDANCES[label] == row["predicted_label"] and row["verdict"] == ""
+    page = (out / layout.SHEET_HTML.format(round=1)).read_text()
+    assert page.count('class="item"') == len(first) and page.count("data:image/png;base64,") == 2 * len(first)
+    assert "http://" not in page and "https://" not in page
+
+
+def test_verdicts_validate_correct_rename_wrong_and_drop_wrong_without_a_class(toy):
+    tmp, ingest, out, _ = toy
+    items = list(csv.DictReader(open(out / layout.SHEET_CSV.format(round=1))))
+    assert len(items) >= 4
+    reviews = tmp / "reviews"
+    reviews.mkdir()
+    other = lambda name: next(a for a in AFFORDANCES if a != name)
+    with open(reviews / "round-1.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(verdicts.COLUMNS)
+        w.writerow([items[0]["sample_id"], "correct", "", "tester", "2026-12-13T10:00:00+00:00"])
+        w.writerow([items[1]["sample_id"], "wrong", other(items[1]["predicted_label"]), "tester", ""])
+        w.writerow([items[2]["sample_id"], "wrong", "", "tester", ""])
+        w.writerow([items[3]["sample_id"], "unsure", "", "tester", ""])
+    out2, m = run_stage(tmp, ingest, reviews, name="out-reviewed")
+    labels = layout.read_labels(out2)
+    assert labels[items[0]["sample_id"]][1] == "validated"
+    assert labels[items[1]["sample_id"]] == (AFFORDANCES.index(other(items[1]["predicted_label"])), "corrected")
+    assert labels[items[2]["sample_id"]] == (-1, "unresolved")
+    assert labels[items[3]["sample_id"]][1] == "pseudo"
+    assert (m["round1_verdicts_correct"], m["round1_verdicts_wrong"], m["round1_verdicts_unsure"]) == (1, 2, 1)
+    assert m["round1_validated_precision"] == pytest.approx(1 / 3)
+    assert (m["round1_wilson95_low"], m["round1_wilson95_high"]) == pytest.approx(verdicts.wilson(1, 3))
+
+
+def test_verdicts_for_a_round_that_did_not_happen_are_an_error(toy):
+    tmp, ingest, _, m = toy
+    reviews = tmp / "late-reviews"
+    reviews.mkdir()
+    (reviews / f"round-{m['rounds'] + 1}.csv").write_text(HEADER)
+    with pytest.raises(verdicts.VerdictError, match=f"there is no round {m['rounds'] + 1}"):
+        run_stage(tmp, ingest, reviews, name="out-late")
+
+
+def test_a_training_round_killed_midway_resumes_to_the_same_weights(tmp_path, toy):
+    from pipeline.checkpoint import Checkpointer
+    from stages.pseudo_label.train import train_round
+
+    _, ingest, _, _ = toy
+    params = PseudoLabelParams(**TOY)
+    samples, rows = cloud.read_samples(ingest)
+    cloud.group_all(samples, ingest, rows, params, Logger("test"))
+    idx = samples.where("labelled", "train")
+    data = samples.neighbourhoods[idx], samples.centres[idx], samples.label[idx]
+
+    def fresh():
+        torch.manual_seed(3)
+        return PointBertClassifier.from_params(params, NUM_CLASSES)
+
+    whole = fresh()
+    train_round(whole, *data, 4, params, Checkpointer(tmp_path / "a", 1000), 11, Logger("test"))
+
+    class Crash(Exception):
+        pass
+
+    class CrashingCheckpointer(Checkpointer):
+        def save(self, step, *args, **kw):
+            super().save(step, *args, **kw)
+            if step == 5:
+                raise Crash
+
+    with pytest.raises(Crash):
+        train_round(fresh(), *data, 4, params, CrashingCheckpointer(tmp_path / "b", 5), 11, Logger("test"))
+    resumed = fresh()
+    train_round(resumed, *data, 4, params, Checkpointer(tmp_path / "b", 5), 11, Logger("test"))
+    for (name, a), b in zip(whole.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), name
+
+
+def test_adding_a_verdict_file_changes_the_stage_key(tmp_path):
+    from pipeline.registry import load_dag
+    from pipeline.runner import Engine
+    from pipeline.store import Store
+
+    def key():
+        engine = Engine(load_dag(), Store(tmp_path / "store"), "tiny", {"pseudo_label": {"reviews": str(tmp_path / "r")}})
+        return engine.plan("pseudo_label").key
+
+    missing = key()
+    (tmp_path / "r").mkdir()
+    empty = key()
+    (tmp_path / "r" / "round-1.csv").write_text(HEADER)
+    assert len({missing, empty, key()}) == 3
+
+
+def test_augmentation_turns_groups_and_centres_together_about_the_up_axis():
+    from stages.pseudo_label.train import _augment
+
+    torch.manual_seed(0)
+    groups, centres = torch.randn(4, 8, 8, 4), torch.randn(4, 8, 3)
+    params = PseudoLabelParams(augment_scale=0.0, augment_shift=0.0, augment_rotate=True)
+    g, c = _augment(groups, centres, params)
+    assert torch.allclose(g[..., 3], groups[..., 3]) and torch.allclose(c[..., 2], centres[..., 2])
+    assert torch.allclose(g[..., :3].norm(dim=-1), groups[..., :3].norm(dim=-1), atol=1e-5)
+    assert not torch.allclose(c, centres)
+    # the same turn for a sample's groups and its centres: absolute positions rotate rigidly
+    distances = lambda x: (x[:, :, None] - x[:, None]).norm(dim=-1)
+    before = (groups[..., :3] + centres[:, :, None]).reshape(4, -1, 3)
+    after = (g[..., :3] + c[:, :, None]).reshape(4, -1, 3)
+    assert torch.allclose(distances(before), distances(after), atol=1e-4)
