@@ -1,0 +1,64 @@
+"""§6.1: from four saliency maps to one GrabCut mask per hand action."""
+from __future__ import annotations
+
+import numpy as np
+
+REFERENCE_SIZE = 224  # the paper's 20×20 box filter is for images of this side
+
+
+def foreground_mask(rgb: np.ndarray) -> np.ndarray:
+    """(S, S) bool: the filled largest-area contour of the non-white pixels."""
+    import cv2
+
+    ink = (rgb.min(axis=2) < 250).astype(np.uint8)
+    contours, _ = cv2.findContours(ink, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+    mask = np.zeros(ink.shape, np.uint8)
+    if contours:
+        cv2.drawContours(mask, [max(contours, key=cv2.contourArea)], -1, 1, thickness=cv2.FILLED)
+    return mask.astype(bool)
+
+
+def action_maps(saliency: np.ndarray, fg: np.ndarray, blur: int) -> np.ndarray:
+    """(4, S, S) maps in (-∞, 1]: saliency (4, s, s) resized to the image, standardised per pixel
+    across the four actions, times the foreground, box-blurred, then divided by its maximum over
+    the foreground so that the thresholds 0.2 / 0.4 mean "a fifth / two fifths of the peak"."""
+    import cv2
+
+    size = fg.shape[0]
+    sal = np.stack([cv2.resize(m.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR) for m in saliency])
+    z = (sal - sal.mean(0)) / (sal.std(0) + 1e-8)             # (4, S, S), per-pixel z-score over actions
+    z *= fg
+    k = max(1, round(blur * size / REFERENCE_SIZE))
+    blurred = np.stack([cv2.blur(m, (k, k)) for m in z])      # normalised box filter
+    peak = np.array([m[fg].max() if fg.any() else 0.0 for m in blurred])
+    return np.where(peak[:, None, None] > 0, blurred / np.maximum(peak, 1e-12)[:, None, None], 0.0)
+
+
+def grabcut(rgb: np.ndarray, fg: np.ndarray, score: np.ndarray, candidate: float, sure: float,
+            iterations: int) -> np.ndarray:
+    """(S, S) bool: GrabCut from sure (> sure), probable (> candidate) foreground, the rest of the
+    object as probable background and everything off the object as sure background."""
+    import cv2
+
+    init = np.full(fg.shape, cv2.GC_BGD, np.uint8)
+    init[fg] = cv2.GC_PR_BGD
+    init[fg & (score > candidate)] = cv2.GC_PR_FGD
+    init[fg & (score > sure)] = cv2.GC_FGD
+    if not np.any(init == cv2.GC_FGD) and not np.any(init == cv2.GC_PR_FGD):
+        return np.zeros(fg.shape, bool)
+    bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), init, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
+    return (init == cv2.GC_FGD) | (init == cv2.GC_PR_FGD)
+
+
+def segment(rgb, saliency, p) -> tuple[np.ndarray, np.ndarray]:
+    """Masks (4, S, S) bool and the normalised maps (4, S, S) of one image."""
+    fg = foreground_mask(rgb)
+    maps = action_maps(saliency, fg, p.blur)
+    masks = np.stack([grabcut(rgb, fg, m, p.candidate, p.sure, p.grabcut_iterations) for m in maps])
+    return masks, maps
+
+
+def iou(mask: np.ndarray, truth: np.ndarray) -> float:
+    union = np.logical_or(mask, truth).sum()
+    return float(np.logical_and(mask, truth).sum() / union) if union else float("nan")

@@ -1,0 +1,13 @@
+"""crowd_scores: mean pinch / clench / poke / palm scores (0-100) per rendered image, from crowd
+annotations (a folder of CSVs) or, by default, from a simulated crowd; catch-question filtering."""
+from pipeline import Stage
+from stages.crowd_scores.params import CrowdScoresParams
+
+STAGE = Stage(
+    name="crowd_scores",
+    params=CrowdScoresParams,
+    run="stages.crowd_scores.run:run",
+    upstream=("render_views",),
+    inputs=lambda p: {} if p.crowd == "synthetic" else {"annotations": p.crowd},
+    doc=__doc__,
+)

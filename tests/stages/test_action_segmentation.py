@@ -1,0 +1,99 @@
+"""action_segmentation: §6.1's post-processing recovers a salient part, and §6.3's verdicts are read,
+checked and scored as the paper does."""
+import numpy as np
+import pytest
+
+from schemas import images as layout
+from stages.action_segmentation import segment, sheet
+from stages.action_segmentation.params import ActionSegmentationParams
+
+
+def two_part_object(size=96):
+    """A red block (left) and a blue block (right) on white; and a speck away from them."""
+    rgb = np.full((size, size, 3), 255, np.uint8)
+    q = size // 4
+    rgb[q:3 * q, q:2 * q] = (200, 40, 40)
+    rgb[q:3 * q, 2 * q:3 * q] = (40, 40, 200)
+    rgb[2:4, 2:4] = (0, 0, 0)
+    left = np.zeros((size, size), bool)
+    left[q:3 * q, q:2 * q] = True
+    return rgb, left
+
+
+def test_foreground_is_the_largest_contour_only():
+    rgb, left = two_part_object()
+    fg = segment.foreground_mask(rgb)
+    assert not fg[2:4, 2:4].any()
+    assert fg.sum() == 2 * left.sum()
+
+
+def test_saliency_on_one_part_segments_that_part_for_its_action_and_not_for_the_others():
+    rgb, left = two_part_object()
+    saliency = np.full((4, 48, 48), 0.1, np.float32)
+    saliency[1, 12:36, 12:24] = 5.0   # clench is salient on the left block (saliency at half resolution)
+    saliency[2, 12:36, 24:36] = 5.0   # poke on the right block
+    masks, maps = segment.segment(rgb, saliency, ActionSegmentationParams())
+    assert maps.max() <= 1.0 + 1e-6
+    assert segment.iou(masks[1], left) > 0.8
+    assert segment.iou(masks[2], ~left & segment.foreground_mask(rgb)) > 0.8
+    assert segment.iou(masks[1], masks[2]) < 0.1
+
+
+def test_box_filter_scales_with_the_image_side():
+    fg = np.ones((224, 224), bool)
+    sal = np.zeros((4, 224, 224), np.float32)
+    sal[0, 112, 112] = 1.0
+    spread = (segment.action_maps(sal, fg, blur=20)[0] > 0).sum()
+    assert spread == 20 * 20
+
+
+class FakeCtx:
+    def __init__(self, reviews):
+        self.params = ActionSegmentationParams(reviews=str(reviews))
+
+
+STIMULI = [{"stimulus_id": f"s{k:03d}", "predicted_action": a, "catch_action": ""}
+           for k, a in enumerate(["clench", "clench", "pinch", "poke"])]
+STIMULI += [{"stimulus_id": "catch0", "predicted_action": "clench", "catch_action": "palm"}]
+
+
+def verdict_file(folder, rows):
+    folder.mkdir(exist_ok=True)
+    (folder / "v.csv").write_text("stimulus_id,annotator,action,created_at\n"
+                                  + "".join(f"{s},{who},{a},2026-01-01T00:00:00Z\n" for s, who, a in rows))
+
+
+def test_verdicts_are_scored_against_chance_after_dropping_catch_failures(tmp_path):
+    rows = []
+    for who in ("ann", "bob", "cat"):
+        rows += [(s["stimulus_id"], who, s["predicted_action"]) for s in STIMULI[:3]] + [("s003", who, "palm")]
+        rows.append(("catch0", who, "palm"))
+    rows += [(s["stimulus_id"], "eve", "pinch") for s in STIMULI[:4]] + [("catch0", "eve", "poke")]
+    verdict_file(tmp_path / "r", rows)
+    m = sheet.score_verdicts(FakeCtx(tmp_path / "r"), STIMULI)
+    assert m["human_eval_annotators"] == 4 and m["human_eval_annotators_kept"] == 3
+    assert m["human_eval_accuracy"] == pytest.approx(0.75)
+    assert m["human_eval_clench_accuracy"] == 1.0 and m["human_eval_poke_accuracy"] == 0.0
+    assert 0 < m["human_eval_p_value"] < 1
+
+
+def test_no_verdicts_means_no_human_evaluation_figures(tmp_path):
+    m = sheet.score_verdicts(FakeCtx(tmp_path / "missing"), STIMULI)
+    assert m["human_eval_verdicts"] == 0 and "human_eval_accuracy" not in m
+    assert m["sheet_stimuli"] == 4 and m["sheet_catch_trials"] == 1
+
+
+@pytest.mark.parametrize("row, message", [
+    (("s999", "ann", "pinch"), r"v\.csv: line 2: field 'stimulus_id' = 's999' is not on this sheet"),
+    (("s000", "", "pinch"), r"v\.csv: line 2: field 'annotator' is empty"),
+    (("s000", "ann", "grab"), r"v\.csv: line 2: field 'action' = 'grab'"),
+])
+def test_bad_verdict_rows_are_named_by_file_line_and_field(tmp_path, row, message):
+    verdict_file(tmp_path / "r", [row])
+    with pytest.raises(sheet.VerdictError, match=message):
+        sheet.score_verdicts(FakeCtx(tmp_path / "r"), STIMULI)
+
+
+def test_only_images_above_the_median_for_exactly_one_action_are_eligible():
+    preds = [dict(zip(layout.HAND_ACTIONS, s)) for s in ([60, 10, 10, 10], [60, 60, 10, 10], [10, 10, 10, 10])]
+    assert sheet.eligible(preds, np.array([50.0, 50, 50, 50])) == [0]
