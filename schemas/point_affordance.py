@@ -1,0 +1,47 @@
+"""The point_affordance artifact: a text-conditioned per-point affordance model and its maps.
+
+    model/point_affordance.safetensors  the trained network's weights (stages/point_affordance/model.py)
+    model/config.json                   the network's size params, so a reader can rebuild it
+    maps/maps.parquet                   one row per (sample, instruction) of an action class (MAP_COLUMNS);
+                                        row = row in maps.npy
+    maps/maps.npy                       (n_maps, P) float32 per-point affordance probability, points in the
+                                        order of ingest's objects/points.npy row `object_row`
+    evaluation/items.parquet            per evaluated (sample, instruction) of the test split: aIoU, AUC,
+                                        SIM, MAE (EVAL_COLUMNS)
+    previews/<category>-<k>.png         heat maps of a few test objects per category with their instruction
+    metrics.json                        overall / per category / per action on unseen instances, robustness
+
+Ground truth of a (sample, instruction) is binary per point: 1 where the point's part affords the
+instructed action (ingest's part_index and part_affordances_json), as AffordPose's per-vertex labels.
+Only instructions of the 8 actions get maps: Null and No-grasp instruct no region.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+WEIGHTS = "model/point_affordance.safetensors"
+CONFIG = "model/config.json"
+MAPS_TABLE = "maps/maps.parquet"
+MAPS = "maps/maps.npy"
+EVAL_TABLE = "evaluation/items.parquet"
+PREVIEWS = "previews"
+
+MAP_COLUMNS = {
+    "instruction_id": "string", "sample_id": "string", "object_id": "string", "category": "string",
+    "split": "string", "label": "int16",
+    "object_row": "int32",   # row of the object in ingest's objects/*.npy
+    "text_row": "int32",     # row of the instruction in the instructions artifact's embeddings
+}
+EVAL_COLUMNS = {
+    "instruction_id": "string", "category": "string", "label": "int16",
+    "aiou": "float32", "auc": "float32", "sim": "float32", "mae": "float32",   # NaN where undefined
+}
+
+
+def read_maps(artifact_path: Path, mmap: bool = True):
+    """(rows of maps.parquet as dicts, maps (n, P) float32) of a point_affordance artifact."""
+    import numpy as np
+    import pyarrow.parquet as pq
+
+    root = Path(artifact_path)
+    return pq.read_table(root / MAPS_TABLE).to_pylist(), np.load(root / MAPS, mmap_mode="r" if mmap else None)

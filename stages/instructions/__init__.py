@@ -1,0 +1,11 @@
+"""instructions: natural-language instructions for every classed grasp, and their text embeddings."""
+from pipeline import Stage
+from stages.instructions.params import InstructionsParams
+
+STAGE = Stage(
+    name="instructions",
+    params=InstructionsParams,
+    run="stages.instructions.run:run",
+    upstream=("ingest", "pseudo_label"),
+    doc=__doc__,
+)

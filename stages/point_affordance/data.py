@@ -1,0 +1,125 @@
+"""Inputs of the network: objects as patch geometry, (object, instruction) pairs with their ground truth."""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+
+import numpy as np
+
+from schemas import ingest as ingest_layout
+from schemas.taxonomy import ACTIONS
+
+
+@dataclass
+class Objects:
+    """Every ingest object, normalised to its bounding box and cut into patches (arrays row = object row)."""
+    ids: list[str]
+    category: list[str]
+    split: list[str]
+    xyz: np.ndarray        # (O, P, 3) float32, bbox centre at 0, largest half-extent 1
+    normals: np.ndarray    # (O, P, 3) float32
+    centres: np.ndarray    # (O, M) int64 FPS point indices
+    groups: np.ndarray     # (O, M, K) int64 nearest points of each centre
+    nearest: np.ndarray    # (O, P, 3) int64 the 3 nearest centres of each point (index into M)
+    weights: np.ndarray    # (O, P, 3) float32 inverse-distance weights, rows sum to 1
+    affords: np.ndarray    # (O, P, 10) bool: the point's part affords class c
+
+    def row(self, object_id: str) -> int:
+        return self._rows[object_id]
+
+    def __post_init__(self):
+        self._rows = {o: i for i, o in enumerate(self.ids)}
+
+
+def load_objects(path, groups: int, group_size: int, log) -> Objects:
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path / ingest_layout.OBJECTS_TABLE).to_pylist()
+    points = np.load(path / ingest_layout.OBJECT_POINTS).astype(np.float32)
+    normals = np.load(path / ingest_layout.OBJECT_NORMALS).astype(np.float32)
+    part_index = np.load(path / ingest_layout.OBJECT_PART_INDEX)
+    if not (len(table) == len(points) == len(normals) == len(part_index)):
+        raise ValueError(f"{path}: objects.parquet has {len(table)} rows but points/normals/part_index have "
+                         f"{len(points)}/{len(normals)}/{len(part_index)}")
+    affords = np.zeros((*part_index.shape, 10), bool)
+    for o in table:
+        parts = json.loads(o["part_affordances_json"])
+        r = o["row"]
+        if part_index[r].max(initial=0) >= len(parts):
+            raise ValueError(f"{path / ingest_layout.OBJECT_PART_INDEX}: object {o['object_id']}: part index "
+                             f"{int(part_index[r].max())} but the object has {len(parts)} parts")
+        table_of_part = np.zeros((len(parts), 10), bool)
+        for j, a in enumerate(parts):
+            table_of_part[j, list(a)] = True
+            table_of_part[j, 0] = not a    # Null: the part affords nothing
+        affords[r] = table_of_part[part_index[r]]
+    order = np.argsort([o["row"] for o in table])
+    table = [table[i] for i in order]
+    xyz = normalise(points)
+    M, K = min(groups, points.shape[1]), min(group_size, points.shape[1])
+    centres, grouped, nearest, weights = [], [], [], []
+    progress = log.progress(len(table), "objects")
+    for cloud in xyz:
+        c, g, n, w = patches(cloud, M, K)
+        centres.append(c), grouped.append(g), nearest.append(n), weights.append(w)
+        progress.advance()
+    return Objects([o["object_id"] for o in table], [o["category"] for o in table], [o["split"] for o in table],
+                   xyz, normals, np.stack(centres), np.stack(grouped), np.stack(nearest), np.stack(weights), affords)
+
+
+def normalise(points: np.ndarray) -> np.ndarray:
+    """(O, P, 3): each cloud's bbox centred at 0 and scaled so that its largest half-extent is 1."""
+    lo, hi = points.min(1, keepdims=True), points.max(1, keepdims=True)
+    half = (hi - lo).max(-1, keepdims=True) / 2
+    return ((points - (lo + hi) / 2) / np.maximum(half, 1e-9)).astype(np.float32)
+
+
+def patches(cloud: np.ndarray, M: int, K: int):
+    """FPS centres (M,), their K nearest points (M, K), each point's 3 nearest centres (P, 3) and weights."""
+    import fpsample
+    from scipy.spatial import cKDTree
+
+    centres = np.sort(fpsample.bucket_fps_kdline_sampling(cloud, M, h=5, start_idx=0)).astype(np.int64)
+    groups = cKDTree(cloud).query(cloud[centres], k=K)[1].reshape(M, K).astype(np.int64)
+    dist, nearest = cKDTree(cloud[centres]).query(cloud, k=min(3, M))
+    dist, nearest = dist.reshape(len(cloud), -1), nearest.reshape(len(cloud), -1)
+    w = 1.0 / np.maximum(dist, 1e-8)
+    w /= w.sum(1, keepdims=True)
+    if w.shape[1] < 3:   # fewer than 3 centres: repeat the nearest one with weight 0
+        pad = 3 - w.shape[1]
+        nearest = np.concatenate([nearest, np.repeat(nearest[:, :1], pad, 1)], 1)
+        w = np.concatenate([w, np.zeros((len(w), pad))], 1)
+    return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
+
+
+def action_rows(instructions: list[dict], objects: Objects, where: str) -> list[dict]:
+    """Instruction rows of the 8 actions, each with its object's row; an unknown object is an error."""
+    rows = []
+    for r in instructions:
+        if r["label"] not in ACTIONS:
+            continue
+        if r["object_id"] not in objects._rows:
+            raise ValueError(f"{where}: instruction {r['instruction_id']}: field 'object_id' = {r['object_id']!r} "
+                             f"is not an ingest object")
+        rows.append({**r, "object_row": objects.row(r["object_id"])})
+    return rows
+
+
+def ground_truth(objects: Objects, rows: list[dict]) -> np.ndarray:
+    """(n, P) float32: 1 where the point's part affords the row's instructed action."""
+    return np.stack([objects.affords[r["object_row"], :, r["label"]] for r in rows]).astype(np.float32)
+
+
+def batch(objects: Objects, embeddings, rows: list[dict], xyz=None, repeats: int = 1):
+    """The network's inputs for `rows` as torch tensors (xyz may be given: augmented coordinates).
+    With repeats = k, rows come in runs of k on one object, whose geometry is passed once."""
+    import torch
+
+    sentence, tokens, mask = embeddings
+    o = np.array([r["object_row"] for r in rows[::repeats]])
+    t = np.array([r["text_row"] for r in rows])
+    as_t = lambda a, dtype=None: torch.from_numpy(np.ascontiguousarray(a)).to(dtype) if dtype else torch.from_numpy(np.ascontiguousarray(a))
+    return dict(xyz=as_t(objects.xyz[o] if xyz is None else xyz), normals=as_t(objects.normals[o]),
+                centres=as_t(objects.centres[o]), groups=as_t(objects.groups[o]), nearest=as_t(objects.nearest[o]),
+                weights=as_t(objects.weights[o]), tokens=as_t(np.asarray(tokens[t]), torch.float32),
+                token_mask=as_t(np.asarray(mask[t])), sentence=as_t(np.asarray(sentence[t]), torch.float32))

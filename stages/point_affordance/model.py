@@ -1,0 +1,118 @@
+"""The per-point affordance network and its loss (AffordGrasp supplementary §10.2, eqs. 13–17).
+
+Point-BERT-style patches (FPS centres + kNN groups, a mini-PointNet per patch) pass through
+transformer blocks that alternate self-attention over patches with cross-attention from the patches
+to the instruction's text tokens (LASO's language-guided fusion); patch features are interpolated
+back to every point (inverse-distance over the 3 nearest centres, PointNet++'s feature propagation),
+joined with the point's own coordinates and normal, and a per-point head gives the sigmoid's logit.
+"""
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+
+def mlp(*sizes: int) -> nn.Sequential:
+    layers = []
+    for a, b in zip(sizes[:-1], sizes[1:]):
+        layers += [nn.Linear(a, b), nn.GELU()]
+    return nn.Sequential(*layers[:-1])
+
+
+class Block(nn.Module):
+    """Pre-norm: patches ← patches + SelfAttn; (with text) patches ← patches + CrossAttn(patches → text); + MLP."""
+
+    def __init__(self, dim: int, heads: int, cross: bool):
+        super().__init__()
+        self.norm_self, self.norm_mlp = nn.LayerNorm(dim), nn.LayerNorm(dim)
+        self.self_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.cross = cross
+        if cross:
+            self.norm_cross, self.norm_text = nn.LayerNorm(dim), nn.LayerNorm(dim)
+            self.cross_attn = nn.MultiheadAttention(dim, heads, batch_first=True)
+        self.mlp = mlp(dim, 4 * dim, dim)
+
+    def forward(self, x, text=None, text_pad=None):
+        # x: (B, M, D) patch tokens; text: (B, T, D); text_pad: (B, T) True where padding
+        h = self.norm_self(x)
+        x = x + self.self_attn(h, h, h, need_weights=False)[0]
+        if self.cross:
+            t = self.norm_text(text)
+            x = x + self.cross_attn(self.norm_cross(x), t, t, key_padding_mask=text_pad, need_weights=False)[0]
+        return x + self.mlp(self.norm_mlp(x))
+
+
+class PointAffordanceNet(nn.Module):
+    def __init__(self, dim: int = 64, geo_depth: int = 2, depth: int = 2, heads: int = 4, text_dim: int = 384):
+        super().__init__()
+        self.patch_embed = mlp(6, 32, dim)               # mini-PointNet on (offset to centre, normal)
+        self.patch_pos = mlp(3, 64, dim)
+        self.geometry = nn.ModuleList(Block(dim, heads, cross=False) for _ in range(geo_depth))
+        self.text_proj = nn.Linear(text_dim, dim)
+        self.sentence_proj = nn.Linear(text_dim, dim)
+        self.fusion = nn.ModuleList(Block(dim, heads, cross=True) for _ in range(depth))
+        self.norm = nn.LayerNorm(dim)
+        self.point_embed = mlp(15, 64, dim)
+        self.point_text = nn.Linear(dim, dim)
+        self.head = mlp(2 * dim, 64, 64, 1)
+
+    def forward(self, xyz, normals, centres, groups, nearest, weights, tokens, token_mask, sentence, query=None,
+                repeats: int = 1):
+        """Geometry of O objects, each with `repeats` instructions (B = O · repeats, object-major):
+        xyz, normals: (O, P, 3); centres: (O, M) point indices; groups: (O, M, K) point indices;
+        nearest: (O, P, 3) patch indices of each point's 3 nearest centres, weights: (O, P, 3);
+        tokens: (B, T, 384), token_mask: (B, T) True where a token is; sentence: (B, 384);
+        query: (B, S) the points to predict (all P when None). Returns per-point logits (B, S)."""
+        centre_xyz = gather(xyz, centres)                                   # (O, M, 3)
+        local = torch.cat([gather(xyz, groups) - centre_xyz[:, :, None], gather(normals, groups)], -1)  # (O, M, K, 6)
+        x = self.patch_embed(local).max(dim=2).values + self.patch_pos(centre_xyz)  # (O, M, D)
+        for block in self.geometry:
+            x = block(x)
+        if repeats > 1:   # the text-free encoding is shared by an object's instructions
+            x, xyz, normals, centre_xyz, nearest, weights = (
+                t.repeat_interleave(repeats, 0) for t in (x, xyz, normals, centre_xyz, nearest, weights))
+        s = self.sentence_proj(sentence)[:, None]                            # (B, 1, D): the pooled sentence
+        text = torch.cat([s, self.text_proj(tokens)], 1)                     # (B, 1 + T, D)
+        pad = torch.cat([torch.zeros_like(token_mask[:, :1]), ~token_mask], 1)  # (B, 1 + T)
+        for block in self.fusion:
+            x = block(x, text, pad)
+        x = self.norm(x)
+        if query is not None:
+            xyz, normals = gather(xyz, query), gather(normals, query)        # (B, S, 3)
+            nearest, weights = gather(nearest, query), gather(weights, query)  # (B, S, 3)
+        up = (gather(x, nearest) * weights[..., None]).sum(2)               # (B, S, D) feature propagation
+        offsets = xyz[:, :, None] - gather(centre_xyz, nearest)             # (B, S, 3, 3) to the 3 nearest centres
+        geometry = torch.cat([xyz, normals, offsets.flatten(2)], -1)        # (B, S, 15)
+        point = self.point_embed(geometry) * self.point_text(s)             # (B, S, D) text-gated
+        return self.head(torch.cat([up, point], -1)).squeeze(-1)            # (B, S)
+
+
+def gather(values, index):
+    """values: (B, N, C); index: (B, ...) ints into N → (B, ..., C)."""
+    B, C = values.shape[0], values.shape[-1]
+    flat = index.reshape(B, -1)
+    out = torch.gather(values, 1, flat[..., None].expand(-1, -1, C))
+    return out.reshape(*index.shape, C)
+
+
+def focal_loss(logits, g, alpha: float, gamma: float):
+    """Eq. 13: −1/N_points Σ_ij [α (1−p)^γ g log p + (1−α) p^γ (1−g) log(1−p)]; logits, g: (B, P).
+    log p and log(1−p) come from logsigmoid, which stays finite where p rounds to 0 or 1."""
+    p = torch.sigmoid(logits)
+    terms = (alpha * (1 - p) ** gamma * g * F.logsigmoid(logits)
+             + (1 - alpha) * p ** gamma * (1 - g) * F.logsigmoid(-logits))
+    return -terms.sum() / logits.numel()
+
+
+def dice_loss(p, g, eps: float = 1e-6):
+    """Eqs. 14–16: 1/N Σ_i (2 − Dice_pos − Dice_neg), symmetric over the positive and negative class."""
+    pos = 2 * (p * g).sum(1) / (p.sum(1) + g.sum(1) + eps)
+    neg = 2 * ((1 - p) * (1 - g)).sum(1) / ((1 - p).sum(1) + (1 - g).sum(1) + eps)
+    return (2 - pos - neg).mean()
+
+
+def affordance_loss(logits, g, alpha: float, gamma: float, dice_weight: float):
+    """Eq. 17: L = L_focal + λ L_dice. Returns (total, focal, dice)."""
+    focal, dice = focal_loss(logits, g, alpha, gamma), dice_loss(torch.sigmoid(logits), g)
+    return focal + dice_weight * dice, focal, dice

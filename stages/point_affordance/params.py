@@ -1,0 +1,63 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class PointAffordanceParams:
+    dim: int = 64
+    """Width of the patch tokens, the text projection and the attention layers."""
+    groups: int = 64
+    """Point patches (FPS centres), Point-BERT style."""
+    group_size: int = 32
+    """Nearest points per patch."""
+    geo_depth: int = 2
+    """Transformer blocks of self-attention over patches before the text enters."""
+    depth: int = 2
+    """Fusion blocks: self-attention over patches, then cross-attention to the instruction's tokens."""
+    heads: int = 4
+    """Attention heads."""
+    steps: int = 2000
+    """Optimiser steps."""
+    batch_size: int = 16
+    """(object, instruction) pairs per step."""
+    per_object: int = 4
+    """Instructions per object in a training batch (they share one geometry encoding)."""
+    train_points: int = 256
+    """Points per pair whose loss a training step computes (a random subset; all points at inference)."""
+    lr: float = 2e-3
+    """Peak AdamW learning rate (linear warm-up over 5% of the steps, cosine decay to 2% of it)."""
+    weight_decay: float = 0.01
+    """AdamW weight decay."""
+    focal_alpha: float = 0.25
+    """α of the focal loss (eq. 13; LASO's value)."""
+    focal_gamma: float = 2.0
+    """γ of the focal loss (eq. 13; LASO's value)."""
+    dice_weight: float = 1.0
+    """λ: weight of the symmetric dice loss (eq. 17)."""
+    scale_jitter: float = 0.15
+    """Training augmentation: per-axis scale drawn from 1 ± this."""
+    point_jitter: float = 0.001
+    """Training augmentation: Gaussian noise on the normalised coordinates."""
+    checkpoint_every: int = 250
+    """Steps between training checkpoints (weights, optimiser, RNG): a killed run resumes from the last."""
+    eval_batch_size: int = 32
+    """(object, instruction) pairs per inference batch."""
+    preview_per_category: int = 2
+    """Test objects per category rendered as heat maps in previews/."""
+    threads: int = 1
+    """torch CPU threads (0: torch's default). One: on 2 cores shared with other work, a training step
+    took 0.24 s with one thread and 1.0 s with two (bench/point_affordance.py)."""
+
+    def __post_init__(self):
+        if self.batch_size % self.per_object:
+            raise ValueError(f"batch_size ({self.batch_size}) must be a multiple of per_object ({self.per_object})")
+        if self.dim % self.heads:
+            raise ValueError(f"dim ({self.dim}) must be a multiple of heads ({self.heads})")
+        for name in ("dim", "groups", "group_size", "depth", "heads", "steps", "batch_size", "per_object", "train_points",
+                     "checkpoint_every", "eval_batch_size"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if not 0 <= self.focal_alpha <= 1 or self.focal_gamma < 0 or self.dice_weight < 0:
+            raise ValueError(f"need 0 ≤ focal_alpha ≤ 1, focal_gamma ≥ 0, dice_weight ≥ 0; got "
+                             f"{self.focal_alpha}, {self.focal_gamma}, {self.dice_weight}")

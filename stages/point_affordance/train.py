@@ -1,0 +1,109 @@
+"""Training (checkpointed, resumable) and batched inference of the per-point affordance network."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import torch
+
+from stages.point_affordance.data import batch
+from stages.point_affordance.model import PointAffordanceNet, affordance_loss
+
+
+def build(p) -> PointAffordanceNet:
+    return PointAffordanceNet(dim=p.dim, geo_depth=p.geo_depth, depth=p.depth, heads=p.heads)
+
+
+def learning_rate(p, step: int) -> float:
+    warmup = max(1, int(0.05 * p.steps))
+    if step < warmup:
+        return p.lr * (step + 1) / warmup
+    t = (step - warmup) / max(1, p.steps - warmup)
+    return p.lr * (0.02 + 0.98 * 0.5 * (1 + math.cos(math.pi * t)))
+
+
+def augment(objects, o: list[int], p, gen):
+    """Per-axis scale 1 ± scale_jitter and point noise on the normalised clouds; normals follow the scale."""
+    xyz = torch.from_numpy(objects.xyz[o])
+    normals = torch.from_numpy(objects.normals[o])
+    scale = 1 + (torch.rand(len(o), 1, 3, generator=gen) * 2 - 1) * p.scale_jitter
+    xyz = xyz * scale + torch.randn(xyz.shape, generator=gen) * p.point_jitter
+    normals = normals / scale
+    return xyz, normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+
+
+def draw(by_object: dict[int, list[int]], p, gen) -> tuple[list[int], list[int]]:
+    """A step's batch: batch_size / per_object objects, uniformly, and per_object of each one's
+    (sample, instruction) rows, so that one geometry encoding serves several instructions."""
+    keys = sorted(by_object)
+    n_objects = max(1, p.batch_size // p.per_object)
+    objects = [keys[i] for i in torch.randint(len(keys), (n_objects,), generator=gen).tolist()]
+    rows = []
+    for o in objects:
+        mine = by_object[o]
+        rows += [mine[i] for i in torch.randint(len(mine), (p.per_object,), generator=gen).tolist()]
+    return objects, rows
+
+
+def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[PointAffordanceNet, dict]:
+    p = ctx.params
+    torch.manual_seed(ctx.torch_seed("init"))
+    model = build(p)
+    optimiser = torch.optim.AdamW(model.parameters(), lr=p.lr, weight_decay=p.weight_decay)
+    gen = torch.Generator().manual_seed(ctx.torch_seed("batches"))
+    checkpoints = ctx.checkpointer("train", every=p.checkpoint_every)
+    start = checkpoints.restore(model, optimiser, gen)
+    progress = ctx.log.progress(p.steps, "steps", every_s=10.0)
+    progress.skip(start)
+    ctx.log(f"training on {len(rows)} (sample, instruction) pairs of {len({r['object_row'] for r in rows})} "
+            f"objects, {sum(x.numel() for x in model.parameters()) / 1e6:.2f} M parameters, {p.steps} steps")
+    by_object: dict[int, list[int]] = {}
+    for i, r in enumerate(rows):
+        by_object.setdefault(r["object_row"], []).append(i)
+    model.train()
+    recent, t0 = [], time.perf_counter()
+    for step in range(start, p.steps):
+        for group in optimiser.param_groups:
+            group["lr"] = learning_rate(p, step)
+        o, idx = draw(by_object, p, gen)
+        xyz, normals = augment(objects, o, p, gen)
+        inputs = batch(objects, embeddings, [rows[i] for i in idx], xyz=xyz, repeats=p.per_object)
+        inputs["normals"] = normals
+        P = xyz.shape[1]
+        query = torch.rand(len(idx), P, generator=gen).argsort(1)[:, :min(p.train_points, P)]  # (B, S)
+        truth = torch.gather(torch.from_numpy(gt[idx]), 1, query)
+        loss, focal, dice = affordance_loss(model(**inputs, query=query, repeats=p.per_object), truth, p.focal_alpha,
+                                            p.focal_gamma, p.dice_weight)
+        optimiser.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        optimiser.step()
+        recent = (recent + [(loss.item(), focal.item(), dice.item())])[-50:]
+        if checkpoints.due(step + 1) and step + 1 < p.steps:
+            checkpoints.save(step + 1, model, optimiser, gen)
+        if (step + 1) % max(1, p.steps // 10) == 0:
+            mean = np.mean(recent, 0)
+            ctx.log(f"step {step + 1}: loss {mean[0]:.4f} (focal {mean[1]:.4f}, dice {mean[2]:.4f})")
+        progress.advance()
+    seconds = time.perf_counter() - t0
+    mean = np.mean(recent, 0) if recent else np.full(3, np.nan)
+    stats = {"train_seconds": seconds, "train_steps_run": p.steps - start,
+             "train_steps_per_s": (p.steps - start) / max(seconds, 1e-9), "train_resumed_from_step": start}
+    if recent:
+        stats.update(train_loss_final=float(mean[0]), train_focal_final=float(mean[1]), train_dice_final=float(mean[2]))
+    return model, stats
+
+
+@torch.no_grad()
+def predict(model, objects, embeddings, rows: list[dict], batch_size: int, log=None) -> np.ndarray:
+    """(len(rows), P) float32 probabilities."""
+    model.eval()
+    out = np.zeros((len(rows), objects.xyz.shape[1]), np.float32)
+    progress = log.progress(len(rows), "maps") if log else None
+    for start in range(0, len(rows), batch_size):
+        chunk = rows[start:start + batch_size]
+        out[start:start + len(chunk)] = torch.sigmoid(model(**batch(objects, embeddings, chunk))).numpy()
+        if progress:
+            progress.advance(len(chunk))
+    return out

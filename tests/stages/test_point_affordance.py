@@ -1,0 +1,155 @@
+"""point_affordance: the metrics against their definitions, the loss against eqs. 13–17, the network's
+shapes and shared geometry, a toy task it must learn from the text alone, resumable training, and the
+ground truth taken from the parts' affordances."""
+import types
+
+import numpy as np
+import pytest
+import torch
+
+from pipeline.context import Context
+from pipeline.progress import Logger
+from schemas.taxonomy import HANDLE_GRASP, PRESS, SUPPORT, WRAP_GRASP
+from stages.instructions.embed import encode
+from stages.point_affordance import data, scores
+from stages.point_affordance.model import PointAffordanceNet, dice_loss, focal_loss
+from stages.point_affordance.params import PointAffordanceParams
+from stages.point_affordance.train import predict, train
+
+
+def test_auc_matches_the_pairwise_definition_with_ties():
+    rng = np.random.default_rng(0)
+    p = rng.integers(0, 5, 200) / 4.0            # many ties
+    g = (rng.random(200) < 0.3).astype(float)
+    pos, neg = p[g == 1], p[g == 0]
+    pairwise = ((pos[:, None] > neg[None]).sum() + 0.5 * (pos[:, None] == neg[None]).sum()) / (len(pos) * len(neg))
+    assert scores.auc(p, g) == pytest.approx(pairwise)
+    assert scores.auc(g, g) == 1.0 and scores.auc(1 - g, g) == 0.0
+
+
+def test_a_perfect_binary_map_scores_the_known_values():
+    g = np.zeros(100)
+    g[:25] = 1
+    s = scores.score(g.copy(), g)
+    assert s["aiou"] == pytest.approx((19 + 0.25) / 20)   # threshold 0 selects every point: IoU = 0.25
+    assert s["auc"] == 1.0 and s["sim"] == pytest.approx(1.0) and s["mae"] == 0.0
+
+
+def test_shapes_without_positive_points_have_no_auc_iou_or_sim():
+    s = scores.score(np.full(10, 0.2), np.zeros(10))
+    assert np.isnan(s["aiou"]) and np.isnan(s["auc"]) and np.isnan(s["sim"]) and s["mae"] == pytest.approx(0.2)
+    summary = scores.summarise([s, scores.score(np.ones(10), np.ones(10))], "x")
+    assert summary["x_items"] == 2 and summary["x_aiou"] == 1.0 and summary["x_mae"] == pytest.approx(0.1)
+
+
+def test_focal_loss_is_eq_13():
+    logits = torch.tensor([[2.0, -1.0, 0.5], [0.0, 3.0, -2.0]])
+    g = torch.tensor([[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]])
+    p, a, y = torch.sigmoid(logits), 0.25, 2.0
+    expected = -(a * (1 - p) ** y * g * torch.log(p) + (1 - a) * p ** y * (1 - g) * torch.log(1 - p)).sum() / 6
+    assert focal_loss(logits, g, a, y).item() == pytest.approx(expected.item(), rel=1e-5)
+
+
+def test_symmetric_dice_is_zero_for_the_truth_and_two_for_its_complement():
+    g = torch.tensor([[1.0, 0.0, 0.0, 1.0]])
+    assert dice_loss(g, g).item() == pytest.approx(0.0, abs=1e-5)
+    assert dice_loss(1 - g, g).item() == pytest.approx(2.0, abs=1e-5)
+    half = dice_loss(torch.full_like(g, 0.5), g).item()
+    assert 0.0 < half < 2.0
+
+
+def cloud(n=256, seed=0):
+    """A unit sphere of points and normals."""
+    x = np.random.default_rng(seed).standard_normal((n, 3))
+    x /= np.linalg.norm(x, axis=1, keepdims=True)
+    return x.astype(np.float32)
+
+
+def toy_objects(n_objects=4, n=256, groups=16, k=24):
+    """Spheres whose top half affords Press and bottom half Support (per-point affords table)."""
+    xyz = np.stack([cloud(n, s) * (1 + 0.1 * s) for s in range(n_objects)])
+    parts = [data.patches(c, groups, k) for c in xyz]
+    affords = np.zeros((n_objects, n, 10), bool)
+    affords[..., PRESS] = xyz[..., 2] > 0
+    affords[..., SUPPORT] = xyz[..., 2] <= 0
+    return data.Objects([f"ball-{i}" for i in range(n_objects)], ["ball"] * n_objects, ["train"] * n_objects,
+                        xyz, xyz.copy(), *(np.stack([p[j] for p in parts]) for j in range(4)), affords)
+
+
+def test_network_shapes_and_shared_geometry_equal_repeated_geometry():
+    objects = toy_objects(2)
+    emb = encode(["Press the top.", "Support the bottom."], "hashing", 8, 2, Logger("t"))
+    rows = [{"object_row": o, "text_row": t} for o in (0, 1) for t in (0, 1)]
+    torch.manual_seed(0)
+    net = PointAffordanceNet(dim=32, geo_depth=1, depth=1, heads=4).eval()
+    with torch.no_grad():
+        full = net(**data.batch(objects, emb, rows))
+        shared = net(**data.batch(objects, emb, rows, repeats=2), repeats=2)
+        query = torch.tensor([[0, 5, 7]] * 4)
+        some = net(**data.batch(objects, emb, rows), query=query)
+    assert full.shape == (4, 256) and some.shape == (4, 3)
+    assert torch.allclose(full, shared, atol=1e-5)
+    assert torch.allclose(full[:, [0, 5, 7]], some, atol=1e-5)
+
+
+def toy_params(**kw):
+    base = dict(dim=32, groups=16, group_size=24, geo_depth=1, depth=1, heads=4, steps=120, batch_size=8,
+                per_object=2, train_points=128, lr=3e-3, checkpoint_every=1000, eval_batch_size=8)
+    return PointAffordanceParams(**{**base, **kw})
+
+
+def toy_train(tmp_path, **kw):
+    torch.set_num_threads(1)   # as the stage runs (params.threads): 2 threads on 2 busy cores is slower
+    objects = toy_objects()
+    texts = ["Press the top of the ball.", "Support the ball from below."]
+    emb = encode(texts, "hashing", 8, 2, Logger("t"))
+    rows = [{"object_row": o, "text_row": t, "label": (PRESS, SUPPORT)[t]} for o in range(4) for t in (0, 1)]
+    ctx = Context("point_affordance", "k", toy_params(**kw), 0, tmp_path, {}, None, Logger("point_affordance"))
+    model, stats = train(ctx, objects, emb, rows, data.ground_truth(objects, rows))
+    return model, stats, objects, emb, rows
+
+
+def test_the_network_learns_which_half_the_text_asks_for(tmp_path):
+    model, _, objects, emb, rows = toy_train(tmp_path)
+    maps = predict(model, objects, emb, rows, 8)
+    truth = data.ground_truth(objects, rows)
+    ious = [scores.aiou(m, g) for m, g in zip(maps, truth)]
+    assert min(ious) > 0.7, ious   # the same cloud, opposite halves: only the text tells them apart
+
+
+def test_training_killed_after_a_checkpoint_resumes_to_the_same_weights(tmp_path):
+    straight, _, *_ = toy_train(tmp_path / "a", steps=6, checkpoint_every=3)
+    # run b stops after its step-3 checkpoint (as if killed); its rerun resumes from it
+    toy_train(tmp_path / "b", steps=6, checkpoint_every=3)
+    assert not (tmp_path / "b" / "_checkpoints" / "train" / "step-6").exists()
+    resumed, stats, *_ = toy_train(tmp_path / "b", steps=6, checkpoint_every=3)
+    assert stats["train_resumed_from_step"] == 3 and stats["train_steps_run"] == 3
+    for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), k
+
+
+def test_ground_truth_is_the_points_of_the_parts_affording_the_instructed_action(tmp_path):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    from schemas import ingest as layout
+
+    (tmp_path / "objects").mkdir()
+    pq.write_table(pa.Table.from_pylist([{"object_id": "mug-0", "category": "mug", "split": "test", "row": 0,
+                                          "part_names_json": '["body", "handle", "bottom"]',
+                                          "part_affordances_json": "[[5], [1, 4], []]"}]), tmp_path / layout.OBJECTS_TABLE)
+    xyz = cloud(64)[None]
+    np.save(tmp_path / layout.OBJECT_POINTS, xyz)
+    np.save(tmp_path / layout.OBJECT_NORMALS, xyz)
+    part = (np.arange(64) % 3).astype(np.int16)[None]
+    np.save(tmp_path / layout.OBJECT_PART_INDEX, part)
+    objects = data.load_objects(tmp_path, 8, 8, Logger("t"))
+    rows = data.action_rows([{"instruction_id": f"s/{k}", "object_id": "mug-0", "label": label, "text_row": 0}
+                             for k, label in enumerate((HANDLE_GRASP, WRAP_GRASP, 0, SUPPORT))], objects, "test")
+    assert [r["label"] for r in rows] == [HANDLE_GRASP, WRAP_GRASP, SUPPORT]   # Null instructs no region
+    gt = data.ground_truth(objects, rows)
+    assert np.array_equal(gt[0], (part[0] == 1).astype(np.float32))
+    assert np.array_equal(gt[1], (part[0] == 0).astype(np.float32))
+    assert not gt[2].any()                         # no part of this mug affords Support
+    with pytest.raises(ValueError, match=r"instruction x/0: field 'object_id' = 'cup-9' is not an ingest object"):
+        data.action_rows([{"instruction_id": "x/0", "object_id": "cup-9", "label": 1}], objects, "test")
