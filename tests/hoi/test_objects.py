@@ -1,4 +1,5 @@
 import functools
+import gc
 
 import numpy as np
 import pytest
@@ -38,6 +39,15 @@ def instance(category: str, seed: int):
 @functools.cache
 def grid(category: str, seed: int) -> ObjectSDF:
     return ObjectSDF(instance(category, seed).mesh)
+
+
+@pytest.fixture(scope="module", autouse=True)
+def release_grids():
+    """Drop the cached grids before the interpreter exits: open3d reports ray-casting scenes still
+    alive at teardown as leaks and makes the process exit 1."""
+    yield
+    grid.cache_clear()
+    gc.collect()
 
 
 @pytest.mark.parametrize("category", CATEGORIES)
