@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.ingest import sealed_truth
+from schemas.ingest import UNLABELLED, sealed_truth
 
 
 def true_labels(ingest: Path, sample_ids: list[str], purpose: str) -> np.ndarray:
@@ -22,5 +22,7 @@ def true_labels(ingest: Path, sample_ids: list[str], purpose: str) -> np.ndarray
 
 
 def precision(labels: np.ndarray, truth: np.ndarray) -> float | None:
-    """Share of labels equal to the truth; None when there are none."""
-    return float((labels == truth).mean()) if len(labels) else None
+    """Share of labels equal to the truth, over the samples whose truth is known (datasets such as
+    OakInk carry no class: their truth is UNLABELLED); None when there are none."""
+    known = truth != UNLABELLED
+    return float((labels[known] == truth[known]).mean()) if known.any() else None

@@ -9,6 +9,7 @@ import torch
 
 from pipeline.progress import Logger
 from schemas import pseudo_label as layout
+from schemas.ingest import UNLABELLED
 from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
 from stages.pseudo_label import cloud, filtering, verdicts
 from stages.pseudo_label.model import PointBertClassifier
@@ -315,3 +316,11 @@ def test_augmentation_turns_groups_and_centres_together_about_the_up_axis():
     before = (groups[..., :3] + centres[:, :, None]).reshape(4, -1, 3)
     after = (g[..., :3] + c[:, :, None]).reshape(4, -1, 3)
     assert torch.allclose(distances(before), distances(after), atol=1e-4)
+
+
+def test_precision_counts_only_samples_whose_truth_is_known():
+    from stages.pseudo_label.evaluate import precision
+
+    truth = np.array([3, UNLABELLED, 5, UNLABELLED])
+    assert precision(np.array([3, 1, 4, 2]), truth) == 0.5
+    assert precision(np.array([1, 2]), np.array([UNLABELLED, UNLABELLED])) is None
