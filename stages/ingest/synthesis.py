@@ -340,8 +340,8 @@ class GraspSynthesizer:
         return top[torch.arange(B), first]
 
     def _clearance(self, trans, rot, q, every: int = 1) -> torch.Tensor:
-        """(N,) or per-link: signed distance from the object's points to the hand primitives,
-        (N, K) for N poses: the smallest over the object points, per primitive."""
+        """(N, K): for N poses, the signed distance from the object (every `every`-th of its points)
+        to each of the K hand primitives, the smallest over the points."""
         with torch.no_grad():
             poses = self.hand.forward_kinematics(trans, rot, q)
             pts = self.object_points[:, ::every].expand(len(trans), -1, -1)
@@ -493,8 +493,6 @@ def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarra
     gravity from 6 directions, hooks with gravity pulling the object off the fingers (−approach)."""
     from scipy.spatial import cKDTree
 
-    from hoi.physics import HandShapes
-
     h = synth.hand
     with torch.no_grad():
         poses = h.forward_kinematics(grasp["trans"], grasp["rot"], grasp["q"])
@@ -543,7 +541,6 @@ def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarra
 def hand_shapes(hand: ShadowHand, poses: torch.Tensor) -> list:
     """The hand's capsules and boxes (the forearm hull left out) placed by `poses`, per grasp."""
     from hoi.physics import HandShapes
-    from hoi.shadowhand import collision
 
     prims = hand.primitives
     keep = [i for i, kind in enumerate(prims.kinds) if kind != "mesh"]
