@@ -32,6 +32,7 @@ class Primitives:
     size: torch.Tensor  # (K, 3) capsule (radius, half length, 0); box half extents; mesh unused
     planes: torch.Tensor  # (C, F, 4) per hull: unit normals n and offsets d (inside: n.x <= d) in the
     #                       geom frame; a hull with fewer than F planes is padded with n = 0, d = 1
+    reach: torch.Tensor  # (K,) radius of a ball about the geom origin that contains the primitive
 
     @property
     def kind(self) -> torch.Tensor:
@@ -58,7 +59,8 @@ class Primitives:
             rot=quat_to_matrix(torch.tensor(np.stack([c.quat for c in geoms]), **f64)),
             pos=torch.tensor(np.stack([c.pos for c in geoms]), **f64),
             size=torch.tensor(np.stack([c.size for c in geoms]), **f64),
-            planes=torch.tensor(planes, **f64))
+            planes=torch.tensor(planes, **f64),
+            reach=torch.tensor([_reach(c) for c in geoms], **f64))
 
     def select(self, index: list[int]) -> "Primitives":
         """The primitives at `index` (repeats allowed), which must keep the kinds grouped."""
@@ -69,7 +71,16 @@ class Primitives:
         idx = torch.tensor(index, dtype=torch.long)
         return Primitives(tuple(self.names[i] for i in index), kinds.count("capsule"), kinds.count("box"),
                           self.link[idx], self.rot[idx], self.pos[idx], self.size[idx],
-                          self.planes[torch.tensor(hull, dtype=torch.long)])
+                          self.planes[torch.tensor(hull, dtype=torch.long)], self.reach[idx])
+
+
+def _reach(geom) -> float:
+    """Radius of a ball about the geom origin containing it (hulls: + the plane polytope's 1 mm excess)."""
+    if geom.kind == "capsule":
+        return float(geom.size[0] + geom.size[1])
+    if geom.kind == "box":
+        return float(np.linalg.norm(geom.size))
+    return float(np.linalg.norm(geom.vertices, axis=1).max()) + 0.002
 
 
 def _hull_planes(vertices: np.ndarray) -> np.ndarray:

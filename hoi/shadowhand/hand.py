@@ -149,8 +149,16 @@ class ShadowHand:
         return collision.primitive_distances(prims, link_poses, points).amin(-1)
 
     def inside(self, points: torch.Tensor, link_poses: torch.Tensor) -> torch.Tensor:
-        """(B, N, 3) -> (B, N) bool: inside any collision primitive."""
-        return self.signed_distance(points, link_poses) < 0
+        """(B, N, 3) -> (B, N) bool: inside any collision primitive. Only points within some
+        primitive's bounding ball are tested exactly (for a voxelised object, a small share)."""
+        _, centre = collision.primitive_poses(self.primitives, link_poses)             # (B, K, 3)
+        near = (torch.cdist(points.to(centre.dtype), centre) < self.primitives.reach).any(-1)  # (B, N)
+        out = torch.zeros(points.shape[:2], dtype=torch.bool, device=points.device)
+        for b in range(len(points)):
+            idx = torch.nonzero(near[b])[:, 0]
+            if len(idx):
+                out[b, idx] = self.signed_distance(points[b:b + 1, idx], link_poses[b:b + 1])[0] < 0
+        return out
 
     def self_penetration(self, link_poses: torch.Tensor) -> torch.Tensor:
         """(B, L, 4, 4) -> (B,) self-penetration energy in metres (see `self_collision.py`); 0 if free."""

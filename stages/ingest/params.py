@@ -9,19 +9,22 @@ class IngestParams:
     """Where samples come from: "synthetic" (the built-in world) or datasets, "<format>:<root>[@role]"
     joined by "+" (formats affordpose, oakink, grab, ho3d; roles labelled, unlabelled): see
     stages/ingest/sources/__init__.py. MANO formats need --mano-model or $GRASPLINE_MANO_MODEL."""
-    labelled_instances: int = 8
+    labelled_instances: int = 7
     """Object instances per category in the labelled pool (AffordPose's role)."""
-    unlabelled_instances: int = 8
+    unlabelled_instances: int = 7
     """Object instances per category in the unlabelled pool (OakInk's and GRAB's role)."""
-    grasps_per_action: int = 4
+    grasps_per_action: int = 8
     """Accepted grasps wanted per (instance, action its parts afford)."""
-    candidates_per_action: int = 12
+    candidates_per_action: int = 8
     """Grasps optimised in one batch per (instance, action); the best that pass physics are kept."""
-    optimisation_steps: int = 40
+    synthesis_rounds: int = 2
+    """Batches per instance: each later round retries only the (action, part) requests that are still
+    short of their quota, from new start points (hard actions get more tries, easy ones stop early)."""
+    optimisation_steps: int = 25
     """Adam steps of the grasp energy."""
     null_per_instance: int = 1
     """Null samples per instance: contact only on parts that afford nothing."""
-    no_grasp_per_instance: int = 1
+    no_grasp_per_instance: int = 2
     """No-grasp samples per instance: hand near the object without contact."""
     object_points: int = 2048
     """Surface points sampled per object."""
@@ -50,6 +53,8 @@ class IngestParams:
     """HO-3D: take every n-th frame of a sequence (consecutive frames are nearly the same grasp)."""
 
     def __post_init__(self):
+        if self.synthesis_rounds < 1:
+            raise ValueError(f"synthesis_rounds must be ≥ 1, got {self.synthesis_rounds}")
         if self.labelled_instances < 1 or self.unlabelled_instances < 0:
             raise ValueError(f"labelled_instances must be ≥ 1 and unlabelled_instances ≥ 0, got "
                              f"{self.labelled_instances}, {self.unlabelled_instances}")

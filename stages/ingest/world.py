@@ -4,6 +4,7 @@ from __future__ import annotations
 import functools
 import json
 from collections import Counter
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -56,37 +57,62 @@ def build_instance(shard) -> dict:
     requests = [(a, i, p.candidates_per_action) for i, part in enumerate(instance.parts) for a in part.affordances]
     if len(null_parts) and p.null_per_instance:
         requests.append((NULL, null_parts, max(2, p.candidates_per_action // 2)))
-    candidates = synth.candidates(requests, rng)
-    synth.close(candidates)
-    grasp = synth.optimise(candidates, rng)
-    if spec["pool"] == "unlabelled":
-        grasp = _add_pose_noise(hand, grasp, p.unlabelled_pose_noise_mm, rng)
     voxels = metrics.voxel_centres(instance.mesh.bounds)
     voxels = voxels[sdf.contains(voxels)]
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
+    tried: list[Tried] = []
     try:
-        verdicts = judge(synth, grasp, candidates, voxels, simulator, p.max_penetration_cm3, p.max_displacement_cm)
+        for _ in range(p.synthesis_rounds):
+            candidates = synth.candidates(requests, rng)
+            synth.close(candidates)
+            grasp = synth.optimise(candidates, rng)
+            if spec["pool"] == "unlabelled":
+                grasp = _add_pose_noise(hand, grasp, p.unlabelled_pose_noise_mm, rng)
+            verdicts = judge(synth, grasp, candidates, voxels, simulator, p.max_penetration_cm3, p.max_displacement_cm)
+            tried += [Tried(int(candidates.action[b]), candidates.part[b], grasp["trans"][b], grasp["rot"][b],
+                            grasp["q"][b], float(grasp["energy"][b]), v) for b, v in enumerate(verdicts)]
+            requests = [r for r in requests if len(_accepted(tried, r[0], r[1])) < _quota(r[0], p)]
+            if not requests:
+                break
     finally:
         simulator.close()
-    chosen = _choose(candidates, grasp, verdicts, p)
+    chosen = _choose(tried, p)
     chosen += _no_grasps(synth, p.no_grasp_per_instance, rng)
     return _pack(spec, instance, points, normals, part_index, point_affordance(instance, part_index),
-                 hand, chosen, candidates, verdicts)
+                 hand, chosen, tried)
 
 
-def _choose(c, grasp, verdicts, p) -> list[dict]:
+@dataclass(frozen=True)
+class Tried:
+    """One optimised and judged candidate grasp."""
+    action: int
+    part: object               # target part index, or the Null parts' indices
+    trans: object              # (3,) torch
+    rot: object                # (3, 3) torch
+    q: object                  # (24,) torch
+    energy: float
+    verdict: object            # stages.ingest.synthesis.Verdict
+
+
+def _quota(action: int, p) -> int:
+    return p.null_per_instance if action == NULL else p.grasps_per_action
+
+
+def _accepted(tried: list[Tried], action: int, part) -> list[Tried]:
+    """The accepted grasps of one request (action, part), lowest energy first."""
+    return sorted((t for t in tried if t.action == action and str(t.part) == str(part) and t.verdict.accepted),
+                  key=lambda t: t.energy)
+
+
+def _choose(tried: list[Tried], p) -> list[dict]:
     """Per request (action, part): the accepted grasps with the lowest energy, up to the quota."""
     chosen = []
-    groups: dict[tuple, list[int]] = {}
-    for b, action in enumerate(c.action):
-        groups.setdefault((int(action), str(c.part[b])), []).append(b)
-    for (action, _), members in groups.items():
-        quota = p.null_per_instance if action == NULL else p.grasps_per_action
-        accepted = sorted((b for b in members if verdicts[b].accepted), key=lambda b: float(grasp["energy"][b]))
-        for b in accepted[:quota]:
-            v = verdicts[b]
-            chosen.append({"label": action, "part": c.part[b], "trans": grasp["trans"][b], "rot": grasp["rot"][b],
-                           "q": grasp["q"][b], "sim_displacement_cm": v.sim_displacement_cm,
+    for action, part in dict.fromkeys((t.action, str(t.part)) for t in tried):
+        first = next(t for t in tried if t.action == action and str(t.part) == part)
+        for t in _accepted(tried, action, first.part)[:_quota(action, p)]:
+            v = t.verdict
+            chosen.append({"label": action, "part": t.part, "trans": t.trans, "rot": t.rot, "q": t.q,
+                           "sim_displacement_cm": v.sim_displacement_cm,
                            "penetration_volume_cm3": v.penetration_volume_cm3, "contact": v.contact,
                            "held_6dir": v.held_6dir})
     return chosen
@@ -130,7 +156,7 @@ def _add_pose_noise(hand, grasp: dict, sigma_mm: float, rng) -> dict:
     return {**grasp, "trans": trans, "rot": turn @ grasp["rot"], "q": q}
 
 
-def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen, c, verdicts) -> dict:
+def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen, tried) -> dict:
     import torch
 
     n = len(chosen)
@@ -154,9 +180,8 @@ def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen
                                           "q": s["q"].tolist()}),
             "sim_displacement_cm": s["sim_displacement_cm"], "penetration_volume_cm3": s["penetration_volume_cm3"],
             "contact": s["contact"], "held_6dir": s["held_6dir"]})
-    tried = Counter(AFFORDANCES[int(a)] for a in c.action)
-    accepted = Counter(AFFORDANCES[int(a)] for a, v in zip(c.action, verdicts) if v.accepted)
-    rejected = Counter(f"{AFFORDANCES[int(a)]}|{v.reason}" for a, v in zip(c.action, verdicts) if not v.accepted)
+    accepted = Counter(AFFORDANCES[t.action] for t in tried if t.verdict.accepted)
+    rejected = Counter(f"{AFFORDANCES[t.action]}|{t.verdict.reason}" for t in tried if not t.verdict.accepted)
     return {
         "object": {"object_id": spec["object_id"], "category": spec["category"], "pool": spec["pool"],
                    "split": spec["split"], "params_json": json.dumps(instance.params, sort_keys=True),
@@ -166,7 +191,7 @@ def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen
         "mesh_faces": np.asarray(instance.mesh.faces, dtype=np.int64),
         "points": points, "normals": normals, "part_index": part_index, "point_label": point_label,
         "hand_points": hand_points, "keypoints": keypoints, "samples": samples,
-        "tried": dict(tried), "accepted": dict(accepted), "rejected": dict(rejected),
+        "tried": dict(Counter(AFFORDANCES[t.action] for t in tried)), "accepted": dict(accepted), "rejected": dict(rejected),
     }
 
 

@@ -295,3 +295,16 @@ def test_rotation_helpers_agree_with_scipy_and_round_trip():
     assert torch.allclose(torch.linalg.det(r), torch.ones(50, dtype=torch.float64))
     assert torch.allclose(axis_angle_to_matrix(torch.full((3,), 1e-6)), torch.eye(3), atol=1e-5)
     assert math.isclose(float(axis_angle_to_matrix(torch.tensor([0.0, 0.0, math.pi / 2]))[1, 0]), 1.0, abs_tol=1e-6)
+
+
+def test_inside_tests_only_points_near_a_primitive_and_agrees_with_the_signed_distance(hand):
+    g = torch.Generator().manual_seed(3)
+    q = hand.sample_joints(4, g)
+    poses = hand.forward_kinematics(torch.zeros(4, 3), torch.eye(3).expand(4, 3, 3), q)
+    points = (torch.rand(4, 6000, 3, generator=g) - 0.5) * torch.tensor([0.3, 0.3, 0.7]) + torch.tensor([0, 0, 0.05])
+    inside = hand.inside(points, poses)
+    assert inside.any() and not inside.all()
+    assert torch.equal(inside, hand.signed_distance(points, poses) < 0)
+    _, centre = collision.primitive_poses(hand.primitives, poses)
+    far = (torch.cdist(points.to(centre.dtype), centre) > hand.primitives.reach).all(-1)
+    assert far.any() and not (hand.signed_distance(points, poses) < 0)[far].any()  # the balls hold the primitives
