@@ -87,7 +87,8 @@ class GraspSimulator:
         moved, kept = np.full(len(directions), np.nan), np.zeros(len(directions), dtype=bool)
         try:
             for i, d in enumerate(directions):
-                p.resetBasePositionAndOrientation(self.object, [0, 0, 0], [0, 0, 0, 1], physicsClientId=self.client)
+                # PyBullet places a base by its centre of mass: at self.com the object is where the grasp saw it.
+                p.resetBasePositionAndOrientation(self.object, self.com.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
                 p.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
                 p.setGravity(*(GRAVITY * d), physicsClientId=self.client)
                 for step in range(1, self.steps + 1):
@@ -104,9 +105,8 @@ class GraspSimulator:
 
     def _moved_cm(self) -> float:
         """How far the object's centre of mass is from where it started, in cm."""
-        pos, orn = p.getBasePositionAndOrientation(self.object, physicsClientId=self.client)
-        rot = np.array(p.getMatrixFromQuaternion(orn)).reshape(3, 3)
-        return 100 * float(np.linalg.norm(rot @ self.com + np.asarray(pos) - self.com))
+        com, _ = p.getBasePositionAndOrientation(self.object, physicsClientId=self.client)  # PyBullet: the COM
+        return 100 * float(np.linalg.norm(np.asarray(com) - self.com))
 
 
 def compound_obj(pieces: list) -> Path:

@@ -43,7 +43,15 @@ class ObjectSDF(ExactSDF):
     Calling it on torch points (..., 3) gives (...) signed distances by trilinear interpolation,
     differentiable w.r.t. the points. Outside the grid the distance to the grid box is added to the
     border value, so gradients still point back toward the object.
+
+    Only cells near the surface are exact: the grid is first built COARSEN times coarser, and a fine
+    cell is queried exactly where that coarse grid says it is within BAND_M of the surface; elsewhere
+    it keeps the coarse value. A signed distance is 1-Lipschitz, so the coarse value is off by at
+    most COARSEN·pitch·√3/2 (8.7 mm here): every cell truly within BAND_M − 8.7 mm = 11 mm of the
+    surface is exact, and far cells keep the right sign (their coarse value exceeds its error).
     """
+    COARSEN = 4
+    BAND_M = 0.02
 
     def __init__(self, mesh: trimesh.Trimesh, pitch: float = 0.0025, margin: float = 0.03):
         super().__init__(mesh)
@@ -52,12 +60,26 @@ class ObjectSDF(ExactSDF):
         self.pitch, self.shape = float(pitch), tuple(int(s) for s in shape)
         self.lo = lo
         self.hi = lo + (shape - 1) * pitch
-        axes = [lo[i] + pitch * np.arange(shape[i]) for i in range(3)]
-        zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
         # (nz, ny, nx): grid_sample reads the last axis as x.
-        values = self.signed_distance(np.stack([xx, yy, zz], axis=-1))
-        self.values = torch.from_numpy(values)[None, None]
+        self.values = torch.from_numpy(self._banded_values(shape))[None, None]
         self._cache: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
+
+    def _grid_points(self, shape, pitch: float) -> np.ndarray:
+        """(nz, ny, nx, 3) grid nodes from self.lo at `pitch`."""
+        axes = [self.lo[i] + pitch * np.arange(shape[i]) for i in range(3)]
+        zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
+        return np.stack([xx, yy, zz], axis=-1)
+
+    def _banded_values(self, shape: np.ndarray) -> np.ndarray:
+        from scipy.ndimage import map_coordinates
+
+        coarse_shape = -(-(shape - 1) // self.COARSEN) + 1
+        coarse = self.signed_distance(self._grid_points(coarse_shape, self.COARSEN * self.pitch))
+        fine = np.stack(np.meshgrid(*[np.arange(n) / self.COARSEN for n in shape[::-1]], indexing="ij"))
+        values = map_coordinates(coarse, fine.reshape(3, -1), order=1).reshape(tuple(shape[::-1])).astype(np.float32)
+        near = np.abs(values) < self.BAND_M
+        values[near] = self.signed_distance(self._grid_points(shape, self.pitch)[near])
+        return values
 
     def _on(self, like: torch.Tensor):
         key = (like.device, like.dtype)

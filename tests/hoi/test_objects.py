@@ -311,3 +311,18 @@ def test_handle_opening_admits_fingers(category, min_vertical):
         assert sdf.signed_distance(middle[None].astype(np.float32))[0] >= 0.0095
         up, down = _free_run(sdf, middle, np.array([0, 0, 1.0])), _free_run(sdf, middle, np.array([0, 0, -1.0]))
         assert up + down >= min_vertical, f"{category} seed {seed}: {up + down:.3f}"
+
+
+def test_sdf_grid_nodes_are_exact_within_a_centimetre_of_the_surface_and_signed_right_beyond():
+    sdf = grid("pot", 0)
+    nz, ny, nx = sdf.values.shape[2:]
+    rng = np.random.default_rng(2)
+    idx = np.stack([rng.integers(0, n, 30_000) for n in (nx, ny, nz)], 1)
+    nodes = (sdf.lo + idx * sdf.pitch).astype(np.float32)
+    stored = sdf.values[0, 0].numpy()[idx[:, 2], idx[:, 1], idx[:, 0]]
+    exact = sdf.signed_distance(nodes)
+    near = np.abs(exact) < 0.01
+    assert near.sum() > 1000 and (~near).sum() > 1000
+    np.testing.assert_allclose(stored[near], exact[near], atol=1e-6)
+    assert np.array_equal(stored[~near] < 0, exact[~near] < 0)
+    assert np.abs(stored[~near] - exact[~near]).max() < sdf.COARSEN * sdf.pitch * np.sqrt(3) / 2
