@@ -83,6 +83,7 @@ class ActionShape:
     closed: dict = field(default_factory=dict)   # where closing fingers head
     closing: tuple[str, ...] = ()   # fingers that close until contact
     wrap_axis: bool = False         # fingers curl around the part's long axis
+    normal_z: tuple[float, float] = (-1.0, 1.0)  # allowed z of the start point's surface normal
 
 
 # The hand shape each action needs: power wrap (Handle-grasp, Wrap-grasp), fingertip precision
@@ -106,8 +107,10 @@ ACTION_SHAPES = {
                        open={**fingers(1.5, 1.5, ("MF", "RF", "LF")), **RESTING_THUMB},
                        closed={**fingers(1.5, 1.5, ("MF", "RF", "LF")), **RESTING_THUMB}),
     SUPPORT: ActionShape(("palm",), "palm", 0.002, open=dict(RESTING_THUMB), closed=dict(RESTING_THUMB)),
-    PULL: ActionShape(**_HOOK),
-    LIFT: ActionShape(**_HOOK),
+    # The same hook, told apart by its direction: Lift hangs the object below the hand (the fingers
+    # come from above, the start normal points up), Pull draws it sideways (a horizontal normal).
+    PULL: ActionShape(**_HOOK, normal_z=(-0.5, 0.5)),
+    LIFT: ActionShape(**_HOOK, normal_z=(0.5, 1.0)),
     LEVER: ActionShape(("finger_pads",), "finger_pads", 0.002, open={**fingers(0.1, 0.1), **RESTING_THUMB},
                        closed={**fingers(0.1, 0.1), **RESTING_THUMB}),
     NULL: ActionShape(**{**_PINCH, "groups": ("thumb_tip", "index_tip")}),
@@ -216,9 +219,14 @@ class GraspSynthesizer:
                           torch.stack(anchor))
 
     def _start_pool(self, action, idx: np.ndarray) -> np.ndarray:
-        """The part points a hand can be placed at: open space in front of them (not an inner wall
-        or a gap), and for wrapping actions away from the part's ends along its axis, so the hand's
-        width stays on the part. Falls back to all the part's points when too few qualify."""
+        """The part points a hand can be placed at: facing the action's direction (`normal_z`), open
+        space in front of them (not an inner wall or a gap), and for wrapping actions away from the
+        part's ends along its axis, so the hand's width stays on the part. Falls back to all the
+        part's points facing the right way (or, failing that, all its points) when too few qualify."""
+        lo, hi = ACTION_SHAPES[action].normal_z
+        facing = (self.normals[idx, 2] >= lo) & (self.normals[idx, 2] <= hi)
+        if facing.sum() >= max(4, len(idx) // 20):
+            idx = idx[facing]
         x, n = self.points[idx], self.normals[idx]
         free = ((self.sdf.signed_distance(x + FREE_SPACE_M * n) > 0.6 * FREE_SPACE_M)
                 & (self.sdf.signed_distance(x + 2 * FREE_SPACE_M * n) > 1.2 * FREE_SPACE_M))

@@ -56,7 +56,7 @@ def build_instance(shard) -> dict:
     null_parts = np.array([i for i, part in enumerate(instance.parts) if not part.affordances])
     requests = [(a, i, p.candidates_per_action) for i, part in enumerate(instance.parts) for a in part.affordances]
     if len(null_parts) and p.null_per_instance:
-        requests.append((NULL, null_parts, max(2, p.candidates_per_action // 2)))
+        requests.append((NULL, null_parts, p.candidates_per_action))
     voxels = metrics.voxel_centres(instance.mesh.bounds)
     voxels = voxels[sdf.contains(voxels)]
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
