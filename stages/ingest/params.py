@@ -22,7 +22,7 @@ class IngestParams:
     short of their quota, from new start points (hard actions get more tries, easy ones stop early)."""
     optimisation_steps: int = 25
     """Adam steps of the grasp energy."""
-    null_per_instance: int = 1
+    null_per_instance: int = 2
     """Null samples per instance: contact only on parts that afford nothing."""
     no_grasp_per_instance: int = 2
     """No-grasp samples per instance: hand near the object without contact."""
