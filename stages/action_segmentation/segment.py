@@ -19,13 +19,19 @@ def foreground_mask(rgb: np.ndarray) -> np.ndarray:
 
 
 def action_maps(saliency: np.ndarray, fg: np.ndarray, blur: int) -> np.ndarray:
-    """(4, S, S) maps in (-∞, 1]: saliency (4, s, s) resized to the image, standardised per pixel
-    across the four actions, times the foreground, box-blurred, then divided by its maximum over
-    the foreground so that the thresholds 0.2 / 0.4 mean "a fifth / two fifths of the peak"."""
+    """(4, S, S) maps in (-∞, 1]: saliency (4, s, s) resized to the image, each divided by its mean over
+    the object, standardised per pixel across the four actions, times the foreground, box-blurred,
+    then divided by its maximum over the foreground so that the thresholds 0.2 / 0.4 mean "a fifth /
+    two fifths of the peak". The first division keeps what differs between the actions' maps — where
+    they look — rather than how strong their gradients are overall: without it the action with the
+    largest gradients won every pixel (its mask the whole object, the others' empty; measured on 200
+    default-profile images: mean IoU 0.34 with 102 empty masks, 0.44 with none)."""
     import cv2
 
     size = fg.shape[0]
     sal = np.stack([cv2.resize(m.astype(np.float32), (size, size), interpolation=cv2.INTER_LINEAR) for m in saliency])
+    if fg.any():
+        sal = sal / np.maximum(sal[:, fg].mean(1), 1e-12)[:, None, None]
     z = (sal - sal.mean(0)) / (sal.std(0) + 1e-8)             # (4, S, S), per-pixel z-score over actions
     z *= fg
     k = max(1, round(blur * size / REFERENCE_SIZE))

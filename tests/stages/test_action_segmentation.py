@@ -39,6 +39,17 @@ def test_saliency_on_one_part_segments_that_part_for_its_action_and_not_for_the_
     assert segment.iou(masks[1], masks[2]) < 0.1
 
 
+def test_an_action_with_weaker_gradients_overall_still_gets_the_part_it_looks_at():
+    rgb, left = two_part_object()
+    saliency = np.full((4, 48, 48), 0.1, np.float32)
+    saliency[1, 12:36, 12:24] = 5.0                  # clench: strong gradients, on the left block
+    saliency[2] = 0.01
+    saliency[2, 12:36, 24:36] = 0.5                  # poke: ten times weaker everywhere, on the right block
+    masks, _ = segment.segment(rgb, saliency, ActionSegmentationParams())
+    assert segment.iou(masks[2], ~left & segment.foreground_mask(rgb)) > 0.8
+    assert segment.iou(masks[1], left) > 0.8
+
+
 def test_box_filter_scales_with_the_image_side():
     fg = np.ones((224, 224), bool)
     sal = np.zeros((4, 224, 224), np.float32)
