@@ -17,8 +17,8 @@ class PointAffordanceParams:
     """Fusion blocks: self-attention over patches, then cross-attention to the instruction's tokens."""
     heads: int = 4
     """Attention heads."""
-    steps: int = 2000
-    """Optimiser steps."""
+    steps: int = 5000
+    """Optimiser steps (on the default world, 2000 steps gave aIoU 0.805 and 5000 gave 0.853: still learning)."""
     batch_size: int = 16
     """(object, instruction) pairs per step."""
     per_object: int = 4
