@@ -64,21 +64,21 @@ class ObjectSDF(ExactSDF):
         self.values = torch.from_numpy(self._banded_values(shape))[None, None]
         self._cache: dict[tuple, tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = {}
 
-    def _grid_points(self, shape, pitch: float) -> np.ndarray:
-        """(nz, ny, nx, 3) grid nodes from self.lo at `pitch`."""
-        axes = [self.lo[i] + pitch * np.arange(shape[i]) for i in range(3)]
-        zz, yy, xx = np.meshgrid(axes[2], axes[1], axes[0], indexing="ij")
-        return np.stack([xx, yy, zz], axis=-1)
+    def _nodes(self, zyx: np.ndarray, pitch: float) -> np.ndarray:
+        """(..., 3) positions of grid nodes given by (z, y, x) indices (..., 3) at `pitch` from self.lo."""
+        return self.lo + pitch * zyx[..., ::-1]
 
     def _banded_values(self, shape: np.ndarray) -> np.ndarray:
+        """(nz, ny, nx) float32 grid values: exact within BAND_M of the surface, coarse elsewhere."""
         from scipy.ndimage import map_coordinates
 
         coarse_shape = -(-(shape - 1) // self.COARSEN) + 1
-        coarse = self.signed_distance(self._grid_points(coarse_shape, self.COARSEN * self.pitch))
-        fine = np.stack(np.meshgrid(*[np.arange(n) / self.COARSEN for n in shape[::-1]], indexing="ij"))
-        values = map_coordinates(coarse, fine.reshape(3, -1), order=1).reshape(tuple(shape[::-1])).astype(np.float32)
+        coarse_nodes = np.moveaxis(np.indices(tuple(coarse_shape[::-1])), 0, -1)      # (cz, cy, cx, 3)
+        coarse = self.signed_distance(self._nodes(coarse_nodes, self.COARSEN * self.pitch))
+        fine = np.indices(tuple(shape[::-1])).reshape(3, -1) / self.COARSEN            # in coarse cells
+        values = map_coordinates(coarse, fine, order=1).reshape(tuple(shape[::-1])).astype(np.float32)
         near = np.abs(values) < self.BAND_M
-        values[near] = self.signed_distance(self._grid_points(shape, self.pitch)[near])
+        values[near] = self.signed_distance(self._nodes(np.argwhere(near), self.pitch))
         return values
 
     def _on(self, like: torch.Tensor):

@@ -5,11 +5,17 @@ import functools
 import json
 from collections import Counter
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from schemas.ingest import POOLS, SPLITS
 from schemas.taxonomy import AFFORDANCES, CATEGORIES, HOLDING_ACTIONS, HOOK_ACTIONS, NO_GRASP, NULL
+
+if TYPE_CHECKING:
+    import torch
+
+    from stages.ingest.synthesis import Verdict
 
 NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the object: near, not touching
 
@@ -71,7 +77,8 @@ def build_instance(shard) -> dict:
             verdicts = judge(synth, grasp, candidates, voxels, simulator, p.max_penetration_cm3, p.max_displacement_cm)
             tried += [Tried(int(candidates.action[b]), candidates.part[b], grasp["trans"][b], grasp["rot"][b],
                             grasp["q"][b], float(grasp["energy"][b]), v) for b, v in enumerate(verdicts)]
-            requests = [r for r in requests if len(_accepted(tried, r[0], r[1])) < _quota(r[0], p)]
+            accepted = Counter(t.request for t in tried if t.verdict.accepted)
+            requests = [r for r in requests if accepted[_request(r[0], r[1])] < _quota(r[0], p)]
             if not requests:
                 break
     finally:
@@ -86,32 +93,38 @@ def build_instance(shard) -> dict:
 class Tried:
     """One optimised and judged candidate grasp."""
     action: int
-    part: object               # target part index, or the Null parts' indices
-    trans: object              # (3,) torch
-    rot: object                # (3, 3) torch
-    q: object                  # (24,) torch
+    part: int | np.ndarray     # target part index, or the Null parts' indices
+    trans: torch.Tensor        # (3,)
+    rot: torch.Tensor          # (3, 3)
+    q: torch.Tensor            # (24,)
     energy: float
-    verdict: object            # stages.ingest.synthesis.Verdict
+    verdict: Verdict
+
+    @property
+    def request(self) -> tuple[int, str]:
+        return _request(self.action, self.part)
+
+
+def _request(action: int, part) -> tuple[int, str]:
+    """The (action, part) request a grasp was made for, as a dict key (a part may be an index array)."""
+    return int(action), str(part)
 
 
 def _quota(action: int, p) -> int:
     return p.null_per_instance if action == NULL else p.grasps_per_action
 
 
-def _accepted(tried: list[Tried], action: int, part) -> list[Tried]:
-    """The accepted grasps of one request (action, part), lowest energy first."""
-    return sorted((t for t in tried if t.action == action and str(t.part) == str(part) and t.verdict.accepted),
-                  key=lambda t: t.energy)
-
-
 def _choose(tried: list[Tried], p) -> list[dict]:
     """Per request (action, part): the accepted grasps with the lowest energy, up to the quota."""
+    by_request: dict[tuple[int, str], list[Tried]] = {}
+    for t in tried:
+        by_request.setdefault(t.request, []).append(t)
     chosen = []
-    for action, part in dict.fromkeys((t.action, str(t.part)) for t in tried):
-        first = next(t for t in tried if t.action == action and str(t.part) == part)
-        for t in _accepted(tried, action, first.part)[:_quota(action, p)]:
+    for members in by_request.values():
+        accepted = sorted((t for t in members if t.verdict.accepted), key=lambda t: t.energy)
+        for t in accepted[:_quota(members[0].action, p)]:
             v = t.verdict
-            chosen.append({"label": action, "part": t.part, "trans": t.trans, "rot": t.rot, "q": t.q,
+            chosen.append({"label": t.action, "part": t.part, "trans": t.trans, "rot": t.rot, "q": t.q,
                            "sim_displacement_cm": v.sim_displacement_cm,
                            "penetration_volume_cm3": v.penetration_volume_cm3, "contact": v.contact,
                            "held_6dir": v.held_6dir})

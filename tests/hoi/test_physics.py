@@ -3,17 +3,21 @@ import pybullet as p
 import pytest
 import trimesh
 
-from hoi.physics import DIRECTIONS, GraspSimulator, HandShapes
+from hoi.physics import DIRECTIONS, TIME_STEP_S, GraspSimulator, HandShapes
 
 HALF = np.array([0.02, 0.03, 0.04])
 CENTRE = np.array([0.03, -0.01, 0.02])  # the object's centre of mass is off its frame's origin
 
 
-@pytest.fixture
-def simulator():
+def box_simulator(seconds: float = 1.0) -> GraspSimulator:
     box = trimesh.creation.box(extents=2 * HALF)
     box.apply_translation(CENTRE)
-    sim = GraspSimulator([box], box.center_mass)
+    return GraspSimulator([box], box.center_mass, seconds=seconds)
+
+
+@pytest.fixture
+def simulator():
+    sim = box_simulator()
     yield sim
     sim.close()
 
@@ -37,12 +41,12 @@ def cage(gap: float) -> HandShapes:
     return boxes(centres, halves)
 
 
-def test_the_object_starts_where_the_grasp_saw_it(simulator):
+def test_the_object_starts_where_the_grasp_saw_it():
+    one_step = box_simulator(seconds=TIME_STEP_S)
     far_away = boxes([[1.0, 1.0, 1.0]], [[0.01, 0.01, 0.01]])
-    short = GraspSimulator.__new__(GraspSimulator)
-    short.__dict__.update(simulator.__dict__, steps=1)
-    short.test(far_away, directions=np.array([[0.0, 0.0, -1.0]]))
-    lo, hi = np.array(p.getAABB(simulator.object, physicsClientId=simulator.client))
+    one_step.test(far_away, directions=np.array([[0.0, 0.0, -1.0]]))
+    lo, hi = np.array(p.getAABB(one_step.object, physicsClientId=one_step.client))
+    one_step.close()
     np.testing.assert_allclose((lo + hi) / 2, CENTRE, atol=5e-4)  # (before the fix: 3.7 cm off)
 
 
