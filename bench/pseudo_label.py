@@ -16,12 +16,13 @@ def _network_rate(params, threads: int) -> float:
     import torch
 
     from schemas.taxonomy import NUM_CLASSES
+    from stages.pseudo_label.cloud import CHANNELS
     from stages.pseudo_label.model import PointBertClassifier
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
     model = PointBertClassifier.from_params(params, NUM_CLASSES).eval()
-    groups = torch.randn(BATCH, params.groups, params.group_size, 4)
+    groups = torch.randn(BATCH, params.groups, params.group_size, CHANNELS)
     centres = torch.randn(BATCH, params.groups, 3)
     with torch.no_grad():
         model(groups, centres)  # warm-up

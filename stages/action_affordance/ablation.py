@@ -46,7 +46,7 @@ def main(argv=None) -> int:
                       if o.name == "action_affordance"]
         metrics = store.artifact("action_affordance", outcome.key).metrics
         table.append({"model": label, "key": outcome.key, **{c: metrics[c] for c in COLUMNS}})
-    # point the profile back at the plain build (its key is the first row's when the defaults match it)
+    # point the profile back at the plain build (the "1path" row's key when the defaults are unchanged)
     Engine(load_dag(), store, args.profile, base).run(["action_affordance"], report=lambda line: None)
     print("| model | RMSE | r | accuracy (%) | noise ceiling (%) | random (%) |")
     print("|---|---|---|---|---|---|")

@@ -13,16 +13,17 @@ class ActionAffordanceParams:
     """Hidden units of each action's read-out head (the paper's 4096 is sized for ImageNet features)."""
     dropout: float = 0.5
     """Dropout before each head's bins (§5.1)."""
-    pathways: int = 2
-    """1: the trained trunk only; 2: plus a frozen pathway pre-trained on object categories (Table 1's 2path)."""
-    size_head: bool = True
-    """Also predict the size information (Table 1's +size)."""
+    pathways: int = 1
+    """1: the trained trunk only; 2: plus a frozen pathway pre-trained on object categories (Table 1's
+    2path; on the synthetic crowd it cost accuracy, see `make ablation`)."""
+    size_head: bool = False
+    """Also predict the size information (Table 1's +size; on the synthetic crowd it cost accuracy)."""
     views_per_object: int = 0
     """Use at most this many views of each object (0: all; 1: Table 1's "no repeated objects")."""
     folds: int = 5
     """Cross-validation folds: per fold 1 tests, 1 stops early, the rest train; an object's images share a fold."""
-    epochs: int = 30
-    """Most epochs per fold."""
+    epochs: int = 50
+    """Most epochs per fold (at 30 the best epoch was 26 on average: still learning)."""
     patience: int = 8
     """Stop when the validation loss has not improved for this many epochs; keep the best epoch's weights."""
     decay_after: int = 3

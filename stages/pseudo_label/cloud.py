@@ -3,7 +3,9 @@
 Canonical frame: origin at the centre of the object's bounding box, the axes of the object's own
 frame (ingest writes every sample in it), and lengths divided by the object's radius (the largest
 distance of an object point from that origin), so every object fits the unit sphere and the hand
-keeps its pose relative to it. Each point carries a fourth channel: 1 for hand, 0 for object.
+keeps its pose relative to it. Each point carries two more channels: a flag (1 hand, 0 object) and
+its contact, exp(−d / CONTACT_SCALE_M) with d the metric distance to the nearest point of the other
+cloud, so the network sees which part of the object the hand touches and which of the hand touches it.
 """
 from __future__ import annotations
 
@@ -15,6 +17,8 @@ import numpy as np
 from schemas import ingest as layout
 
 HAND, OBJECT = 1.0, 0.0
+CONTACT_SCALE_M = 0.01   # 1 cm: touching points ~1, a finger's width away ~0.2
+CHANNELS = 5             # x, y, z, hand flag, contact
 
 
 @dataclass
@@ -26,9 +30,9 @@ class Samples:
     pool: np.ndarray       # (n,) str
     split: np.ndarray      # (n,) str
     label: np.ndarray      # (n,) int64, UNLABELLED in the unlabelled pool
-    neighbourhoods: np.ndarray | None = None  # (n, G, k, 4) float32: xyz − centre, hand flag
+    neighbourhoods: np.ndarray | None = None  # (n, G, k, CHANNELS) float32: xyz − centre, flag, contact
     centres: np.ndarray | None = None         # (n, G, 3) float32
-    clouds: np.ndarray | None = None          # (n, N, 4) float32: the sampled joint clouds (for the sheet)
+    clouds: np.ndarray | None = None          # (n, N, CHANNELS) float32: the sampled joint clouds (for the sheet)
 
     def __len__(self):
         return len(self.ids)
@@ -77,12 +81,16 @@ def joint_clouds(ingest: Path, rows: list[dict]):
 
 
 def canonicalise(object_points: np.ndarray, hand_points: np.ndarray) -> np.ndarray:
-    """(P + H, 4) float32: both clouds in the canonical frame, with the hand flag channel."""
+    """(P + H, CHANNELS) float32: both clouds in the canonical frame, with the hand flag and contact."""
+    from scipy.spatial import cKDTree
+
     centre = (object_points.min(0) + object_points.max(0)) / 2
     radius = max(float(np.linalg.norm(object_points - centre, axis=1).max()), 1e-6)
     xyz = np.concatenate([object_points, hand_points]) - centre
     flag = np.concatenate([np.full(len(object_points), OBJECT), np.full(len(hand_points), HAND)])
-    return np.concatenate([xyz / radius, flag[:, None]], axis=1).astype(np.float32)
+    gap = np.concatenate([cKDTree(hand_points).query(object_points)[0], cKDTree(object_points).query(hand_points)[0]])
+    contact = np.exp(-gap / CONTACT_SCALE_M)
+    return np.concatenate([xyz / radius, flag[:, None], contact[:, None]], axis=1).astype(np.float32)
 
 
 def fps(points: np.ndarray, n: int) -> np.ndarray:
@@ -97,21 +105,21 @@ def fps(points: np.ndarray, n: int) -> np.ndarray:
 
 
 def sample_and_group(cloud: np.ndarray, num_points: int, groups: int, group_size: int):
-    """FPS the (M, 4) cloud to N points, then Point-BERT's grouping: G FPS centres, k nearest each.
+    """FPS the (M, C) cloud to N points, then Point-BERT's grouping: G FPS centres, k nearest each.
 
-    Returns the sampled cloud (N, 4), neighbourhoods (G, k, 4) with xyz relative to their centre, and
+    Returns the sampled cloud (N, C), neighbourhoods (G, k, C) with xyz relative to their centre, and
     centres (G, 3). A cloud with fewer than N points is padded by repeating points.
     """
     idx = fps(cloud[:, :3], num_points)
     if len(idx) < num_points:
         idx = np.resize(idx, num_points)
-    sampled = cloud[idx]                                              # (N, 4)
+    sampled = cloud[idx]                                              # (N, C)
     centre_idx = fps(sampled[:, :3], groups)
     centres = sampled[centre_idx, :3]                                 # (G, 3)
     d2 = ((centres[:, None, :] - sampled[None, :, :3]) ** 2).sum(-1)  # (G, N)
     knn = np.argpartition(d2, group_size - 1, axis=1)[:, :group_size]  # (G, k), unordered
     knn = np.take_along_axis(knn, np.argsort(np.take_along_axis(d2, knn, 1), axis=1, kind="stable"), 1)
-    neighbourhoods = sampled[knn].copy()                              # (G, k, 4)
+    neighbourhoods = sampled[knn].copy()                              # (G, k, C)
     neighbourhoods[..., :3] -= centres[:, None, :]
     return sampled, neighbourhoods, centres
 
@@ -119,9 +127,9 @@ def sample_and_group(cloud: np.ndarray, num_points: int, groups: int, group_size
 def group_all(samples: Samples, ingest: Path, rows: list[dict], params, log) -> None:
     """Canonicalise, sample and group every sample's joint cloud (fills the arrays of `samples`)."""
     n, G, k = len(rows), params.groups, params.group_size
-    samples.neighbourhoods = np.zeros((n, G, k, 4), np.float32)
+    samples.neighbourhoods = np.zeros((n, G, k, CHANNELS), np.float32)
     samples.centres = np.zeros((n, G, 3), np.float32)
-    samples.clouds = np.zeros((n, params.num_points, 4), np.float32)
+    samples.clouds = np.zeros((n, params.num_points, CHANNELS), np.float32)
     progress = log.progress(n, "clouds")
     for i, (obj, hand) in enumerate(joint_clouds(ingest, rows)):
         cloud = canonicalise(obj, hand)

@@ -9,6 +9,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from stages.pseudo_label.cloud import CHANNELS
+
 
 class MiniPointNet(nn.Module):
     """Point-BERT's group encoder: shared MLP, max-pool, concatenate the pooled feature back, MLP, max-pool.
@@ -25,7 +27,7 @@ class MiniPointNet(nn.Module):
                                     nn.Linear(4 * hidden, out_channels))
 
     def forward(self, groups: torch.Tensor) -> torch.Tensor:
-        B, G, k, C = groups.shape                                   # (B, G, k, 4)
+        B, G, k, C = groups.shape                                   # (B, G, k, C)
         f = self.first(groups.reshape(B * G, k, C))                 # (BG, k, 2h)
         pooled = f.max(dim=1, keepdim=True).values                  # (BG, 1, 2h)
         f = torch.cat([pooled.expand(-1, k, -1), f], dim=-1)        # (BG, k, 4h)
@@ -58,7 +60,7 @@ class Block(nn.Module):
 
 class PointBertClassifier(nn.Module):
     def __init__(self, num_classes: int, width: int = 128, depth: int = 4, heads: int = 4, token_hidden: int = 64,
-                 head_hidden: int = 256, dropout: float = 0.5, in_channels: int = 4):
+                 head_hidden: int = 256, dropout: float = 0.5, in_channels: int = CHANNELS):
         super().__init__()
         self.tokens = MiniPointNet(in_channels, token_hidden, width)
         self.pos = nn.Sequential(nn.Linear(3, 128), nn.GELU(), nn.Linear(128, width))
@@ -75,7 +77,7 @@ class PointBertClassifier(nn.Module):
                    params.head_hidden, params.dropout)
 
     def forward(self, neighbourhoods: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-        """neighbourhoods (B, G, k, 4), centres (B, G, 3) → logits (B, classes)."""
+        """neighbourhoods (B, G, k, 5: xyz, hand flag, contact), centres (B, G, 3) → logits (B, classes)."""
         B = centres.shape[0]
         x = torch.cat([self.cls_token.expand(B, -1, -1), self.tokens(neighbourhoods)], dim=1)  # (B, 1+G, D)
         pos = torch.cat([self.cls_pos.expand(B, -1, -1), self.pos(centres)], dim=1)           # (B, 1+G, D)

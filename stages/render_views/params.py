@@ -5,8 +5,9 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class RenderViewsParams:
-    views_per_object: int = 4
-    """Images per object, at evenly spread yaws (jittered) like a shop's several product photos."""
+    views_per_object: int = 8
+    """Images per object, at evenly spread yaws (jittered) like a shop's several product photos
+    (8 rather than 4: action_affordance's accuracy 78.1% → 79.4%, segmentation IoU 0.45 → 0.47)."""
     size: int = 224
     """Image side in pixels."""
     pitch_range_deg: tuple[float, ...] = (-45.0, -10.0)

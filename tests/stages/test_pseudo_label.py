@@ -132,13 +132,24 @@ def test_verdict_folder_lists_rounds_and_refuses_other_csv_names(tmp_path):
 
 # -- the joint cloud and the classifier ---------------------------------------------------------------
 
-def test_canonical_frame_is_object_centred_and_scaled_with_a_hand_channel():
+def test_canonical_frame_is_object_centred_and_scaled_with_hand_and_contact_channels():
     rng = np.random.default_rng(0)
-    obj, hand = rng.normal(size=(100, 3)), rng.normal(size=(50, 3)) + 2
+    obj, hand = rng.normal(size=(100, 3)) * 0.05, rng.normal(size=(50, 3)) * 0.02 + 0.1
     a = cloud.canonicalise(obj, hand)
-    b = cloud.canonicalise(obj * 3 + 7, hand * 3 + 7)    # the same scene moved and scaled
-    assert a.shape == (150, 4) and np.allclose(a, b, atol=1e-5)
+    moved = cloud.canonicalise(obj + 7, hand + 7)
+    scaled = cloud.canonicalise(obj * 3, hand * 3)
+    assert a.shape == (150, cloud.CHANNELS) and np.allclose(a, moved, atol=1e-5)
+    assert np.allclose(a[:, :4], scaled[:, :4], atol=1e-5)          # geometry is scale-free...
+    assert (scaled[:, 4] <= a[:, 4] + 1e-6).all()                   # ...contact is metric: farther apart, less
     assert np.abs(a[:100, :3]).max() <= 1 + 1e-6 and a[:100, 3].sum() == 0 and a[100:, 3].all()
+
+
+def test_contact_channel_marks_the_touching_points_of_both_clouds():
+    obj = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
+    hand = np.array([[0.1, 0.001, 0], [0.5, 0.5, 0]])     # one point 1 mm off the middle object point
+    contact = cloud.canonicalise(obj, hand)[:, 4]
+    assert contact[1] > 0.9 and contact[3] > 0.9                     # the touching pair
+    assert (contact[[0, 2, 4]] < 1e-3).all()                         # everything ≥ 10 cm away
 
 
 def test_sampling_and_grouping_have_point_bert_shapes_and_are_deterministic():
@@ -154,7 +165,7 @@ def test_classifier_gives_logits_per_class_and_ignores_the_order_of_groups():
     torch.manual_seed(0)
     model = PointBertClassifier.from_params(PseudoLabelParams(**{k: TOY[k] for k in
                                             ("width", "depth", "heads", "token_hidden", "head_hidden")}), NUM_CLASSES).eval()
-    groups, centres = torch.randn(3, 8, 8, 4), torch.randn(3, 8, 3)
+    groups, centres = torch.randn(3, 8, 8, cloud.CHANNELS), torch.randn(3, 8, 3)
     order = torch.randperm(8)
     with torch.no_grad():
         logits = model(groups, centres)
@@ -305,7 +316,7 @@ def test_augmentation_turns_groups_and_centres_together_about_the_up_axis():
     from stages.pseudo_label.train import _augment
 
     torch.manual_seed(0)
-    groups, centres = torch.randn(4, 8, 8, 4), torch.randn(4, 8, 3)
+    groups, centres = torch.randn(4, 8, 8, cloud.CHANNELS), torch.randn(4, 8, 3)
     params = PseudoLabelParams(augment_scale=0.0, augment_shift=0.0, augment_rotate=True)
     g, c = _augment(groups, centres, params)
     assert torch.allclose(g[..., 3], groups[..., 3]) and torch.allclose(c[..., 2], centres[..., 2])
