@@ -15,9 +15,10 @@ class ActionAffordanceParams:
     """Dropout before each head's bins (§5.1)."""
     pathways: int = 1
     """1: the trained trunk only; 2: plus a frozen pathway pre-trained on object categories (Table 1's
-    2path; on the synthetic crowd it cost accuracy, see `make ablation`)."""
+    2path). On the synthetic crowd Table 1's rows score within noise of each other (`make ablation`),
+    so the default is the cheapest."""
     size_head: bool = False
-    """Also predict the size information (Table 1's +size; on the synthetic crowd it cost accuracy)."""
+    """Also predict the size information (Table 1's +size)."""
     views_per_object: int = 0
     """Use at most this many views of each object (0: all; 1: Table 1's "no repeated objects")."""
     folds: int = 5
