@@ -56,8 +56,9 @@ class PseudoLabelParams:
     classes' correct val predictions are used."""
     fallback_threshold: float = 0.9
     """Threshold used when even the pooled val set has fewer than min_val_per_class correct predictions."""
-    max_rounds: int = 5
-    """Most self-training rounds."""
+    max_rounds: int = 2
+    """Most self-training rounds (default profile, 5 rounds: coverage 0.961 after round 2 at precision
+    0.958, 0.983 after round 5 at 0.954 — rounds 3-5 took ~7 min to accept 18 samples, 14 of them right)."""
     sheet_size: int = 100
     """Accepted pseudo-labels per round put on the validation sheet (drawn at random, seeded)."""
     sheet_image_px: int = 200
