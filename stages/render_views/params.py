@@ -7,7 +7,7 @@ from dataclasses import dataclass
 class RenderViewsParams:
     views_per_object: int = 8
     """Images per object, at evenly spread yaws (jittered) like a shop's several product photos
-    (8 rather than 4: action_affordance's accuracy 78.1% → 79.4%, segmentation IoU 0.45 → 0.47)."""
+    (8 rather than 4: the one-pathway action_affordance network at 30 epochs went from 78.1% to 79.4%)."""
     size: int = 224
     """Image side in pixels."""
     pitch_range_deg: tuple[float, ...] = (-45.0, -10.0)
