@@ -126,5 +126,27 @@ def local_sdf(prims: Primitives, x: torch.Tensor) -> torch.Tensor:
 
 
 def primitive_distances(prims: Primitives, link_poses: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
-    """Query points (B, N, 3) -> signed distance to every primitive (B, N, K); negative inside."""
-    return local_sdf(prims, to_local(points, *primitive_poses(prims, link_poses)))
+    """Query points (B, N, 3) -> signed distance to every primitive (B, N, K); negative inside.
+
+    Capsules are measured in the world frame from dot products (no (B, N, K, 3) frame change, the
+    bulk of the cost: the hand has 16 capsules and 3 boxes), the rest in their own frames."""
+    rot, pos = primitive_poses(prims, link_poses)
+    nc = prims.n_capsule
+    d_cap = _capsule_distances(points, rot[:, :nc, :, 2], pos[:, :nc], prims.size[:nc, 0], prims.size[:nc, 1])
+    if nc == len(prims.names):
+        return d_cap
+    rest = prims.select(list(range(nc, len(prims.names))))
+    return torch.cat([d_cap, local_sdf(rest, to_local(points, rot[:, nc:], pos[:, nc:]))], dim=-1)
+
+
+def _capsule_distances(x: torch.Tensor, axis: torch.Tensor, centre: torch.Tensor, radius: torch.Tensor,
+                       half: torch.Tensor) -> torch.Tensor:
+    """Points x (B, N, 3), capsules with unit axes (B, C, 3), centres (B, C, 3), radii and half
+    lengths (C,) -> (B, N, C): with s = (x − c)·u the coordinate along the axis,
+    d² = |x − c|² − s² + (s − clamp(s, −h, h))² is the squared distance to the segment."""
+    d2 = torch.baddbmm((centre * centre).sum(-1)[:, None], x, centre.transpose(1, 2), alpha=-2)   # (B, N, C)
+    d2 += (x * x).sum(-1)[..., None]                                                               # |x − c|²
+    s = torch.baddbmm(-(centre * axis).sum(-1)[:, None], x, axis.transpose(1, 2))                 # (B, N, C)
+    beyond = s - s.clamp(min=-half, max=half)
+    d2.addcmul_(s, s, value=-1).addcmul_(beyond, beyond)
+    return d2.clamp_(min=1e-12).sqrt_() - radius

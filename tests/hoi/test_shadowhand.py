@@ -308,3 +308,15 @@ def test_inside_tests_only_points_near_a_primitive_and_agrees_with_the_signed_di
     _, centre = collision.primitive_poses(hand.primitives, poses)
     far = (torch.cdist(points.to(centre.dtype), centre) > hand.primitives.reach).all(-1)
     assert far.any() and not (hand.signed_distance(points, poses) < 0)[far].any()  # the balls hold the primitives
+
+
+def test_capsules_measured_in_the_world_frame_match_their_own_frames_formula(hand):
+    """primitive_distances' dot-product path for capsules gives local_sdf's values (float32)."""
+    trans, rot = random_palms(8, 5)
+    poses = hand.forward_kinematics(trans, rot, hand.sample_joints(8, torch.Generator().manual_seed(5)))
+    points = torch.randn(8, 500, 3, generator=torch.Generator().manual_seed(6)) * 0.08
+    prims = hand.primitives
+    fast = collision.primitive_distances(prims, poses, points)
+    reference = collision.local_sdf(prims, collision.to_local(points, *collision.primitive_poses(prims, poses)))
+    assert fast.shape == reference.shape == (8, 500, len(prims.names))
+    assert torch.allclose(fast, reference, atol=1e-5)
