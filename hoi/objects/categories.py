@@ -25,19 +25,23 @@ from .instance import ObjectInstance, Part, assemble
 
 # The one part -> affordance table. A part lists the actions it affords, the first being its per-point
 # label; () = Null. Part order here is the part order of every instance (a variant's missing part is
-# skipped). Why not more: a pot body (~20 cm across) or a bag body cannot be wrapped by one hand, and a
-# knife offers only its handle.
+# skipped). Why not more: a pot body (~20 cm across), a bag body or a handled bottle's body (10–13 cm)
+# cannot be wrapped by one hand, and a knife offers only its handle. Nothing here is offered that a
+# ShadowHand grasp cannot pass the physics test on (ingest, default profile, 224 tries each, none
+# accepted): wrapping the handled bottle's body, hooking (Lift) its handle (its 4–8 mm gap takes no
+# finger), a jar lid (a 2–4 mm lip), a keyboard lying flat or a laptop lid; a Null pinch on the
+# dispenser's nozzle or the laptop's hinge alone (so they belong to the pump head and the base).
 PART_AFFORDANCES: dict[str, dict[str, tuple[int, ...]]] = {
     "bag":           {"body": (SUPPORT,), "strap": (HG, LIFT, PULL)},
     "bottle":        {"body": (WRAP,), "cap": (TWIST,)},
-    "dispenser":     {"body": (WRAP,), "collar": (TWIST,), "pump-head": (PRESS,), "nozzle": ()},
+    "dispenser":     {"body": (WRAP,), "collar": (TWIST,), "pump-head": (PRESS,)},
     "earphone":      {"headband": (HG, LIFT), "ear-cup": (WRAP, PRESS)},
     "faucet":        {"base": (), "column": (), "spout": (), "lever": (LEVER, PRESS, PULL), "knob": (TWIST,)},
-    "handle-bottle": {"body": (WRAP,), "handle": (HG, LIFT), "cap": (TWIST,)},
-    "jar":           {"body": (WRAP,), "lid": (TWIST, LIFT)},
-    "keyboard":      {"slab": (LIFT, SUPPORT), "keys": (PRESS,)},
+    "handle-bottle": {"body": (SUPPORT,), "handle": (HG,), "cap": (TWIST,)},
+    "jar":           {"body": (WRAP,), "lid": (TWIST,)},
+    "keyboard":      {"slab": (SUPPORT,), "keys": (PRESS,)},
     "knife":         {"handle": (HG,), "blade": ()},
-    "laptop":        {"base": (SUPPORT,), "keys": (PRESS,), "lid": (LEVER, LIFT), "hinge": ()},
+    "laptop":        {"base": (SUPPORT,), "keys": (PRESS,), "lid": (LEVER,)},
     "mug":           {"body": (WRAP,), "handle": (HG,), "bottom": (SUPPORT,)},
     "pot":           {"body": (), "bottom": (SUPPORT,), "handle": (HG, LIFT), "lid": (), "lid-knob": (LIFT, PULL)},
     "scissors":      {"finger-loop": (HG, LEVER), "blade": (), "pivot": ()},
@@ -81,7 +85,7 @@ PARAMS: dict[str, dict[str, Param]] = {
                           cap_extra=P(0.0015, 0.003), handle_thickness=P(0.016, 0.022),
                           handle_width=P(0.02, 0.028), handle_reach=P(0.03, 0.038), handle_gap=P(0.004, 0.008),
                           handle_span_frac=P(0.6, 0.75), handle_top_frac=P(0.15, 0.35)),
-    "jar": dict(height=P(0.08, 0.15), radius=P(0.035, 0.055), neck_ratio=P(0.82, 0.93),
+    "jar": dict(height=P(0.08, 0.15), radius=P(0.032, 0.045), neck_ratio=P(0.82, 0.93),
                 shoulder_height=P(0.008, 0.02), neck_height=P(0.01, 0.016), lid_height=P(0.014, 0.024),
                 lid_extra=P(0.002, 0.004)),
     "keyboard": dict(width=P(0.36, 0.45), depth=P(0.12, 0.16), thickness=P(0.015, 0.022), rise=P(0.0, 0.01),
@@ -193,7 +197,7 @@ def _dispenser(p):
     x0 = 0.75 * hl - 0.005
     nozzle = g.tube([(x0, 0.0), (x0 + 0.005 + p["nozzle_length"], 0.0)], (0, 0, z_head - 0.15 * hh), X, Y,
                     p["nozzle_radius"], p["nozzle_radius"])
-    return {"body": [body], "collar": [collar], "pump-head": [stem, head], "nozzle": [nozzle]}
+    return {"body": [body], "collar": [collar], "pump-head": [stem, head, nozzle]}
 
 
 def _earphone(p):
@@ -301,7 +305,7 @@ def _laptop(p):
     corners = [hinge_point + sx * (w / 2 - r) * X + s * along + q * back
                for sx in (-1, 1) for s in (r - 0.5 * rh, d - 0.005 - r) for q in (-0.05 * lt, 0.05 * lt)]
     lid = g.rounded_hull(corners, r)
-    return {"base": [base], "keys": caps, "lid": [lid], "hinge": [hinge]}
+    return {"base": [base, hinge], "keys": caps, "lid": [lid]}
 
 
 def _mug(p):

@@ -161,6 +161,7 @@ PURPOSES: dict[tuple[str, int], tuple[str, ...]] = {
     ("jar", TWIST): ("to open it",), ("jar", LIFT): ("to take the lid off",), ("jar", WRAP_GRASP): ("to open it",),
     ("handle-bottle", HANDLE_GRASP): ("to pour from it",), ("handle-bottle", LIFT): ("to carry it",),
     ("handle-bottle", TWIST): ("to open it",), ("handle-bottle", WRAP_GRASP): ("to prevent spills",),
+    ("handle-bottle", SUPPORT): ("to steady it while pouring",),
     ("faucet", LEVER): ("to turn on the water",), ("faucet", PRESS): ("to shut off the water",),
     ("faucet", PULL): ("to turn on the water",), ("faucet", TWIST): ("to adjust the water",),
     ("laptop", LEVER): ("to open it",), ("laptop", LIFT): ("to open the screen",),

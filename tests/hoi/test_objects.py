@@ -148,13 +148,13 @@ def test_every_part_in_the_table_appears_in_some_instance():
 
 
 def test_part_affordance_table_is_multi_hot_with_null_for_bare_parts():
-    obj = instance("dispenser", 0)
+    obj = instance("faucet", 0)
     table = obj.part_affordances
     assert table.shape == (len(obj.parts), NUM_CLASSES) and table.dtype == bool
     for row, part in zip(table, obj.parts):
         expected = set(part.affordances) or {NULL}
         assert set(np.flatnonzero(row)) == expected
-    assert obj.part_primary[obj.part_index("nozzle")] == NULL
+    assert obj.part_primary[obj.part_index("spout")] == NULL
 
 
 def test_surface_samples_are_deterministic_on_the_surface_and_labelled_by_their_face():
