@@ -35,7 +35,15 @@ system:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	  else echo "the validation-sheet browser test needs chromium (skipped without it) -- run: sudo apt-get install -y chromium"; fi; }
 
+# After ingest the DAG has two independent branches. The grasp branch trains with one torch thread
+# (a fixed thread count keeps its numbers reproducible), so the image branch runs beside it on the
+# other core, niced so that it never slows the longer grasp branch. Same keys, same bytes as a
+# sequential `graspline run`; the last run checks that everything is up to date.
 all: setup
+	$(RUN) ingest
+	nice -n 10 $(RUN) action_segmentation & image=$$!; \
+	$(RUN) point_affordance; grasp=$$?; wait $$image; image=$$?; \
+	test $$grasp -eq 0 -a $$image -eq 0
 	$(RUN)
 
 $(STAGES): setup
