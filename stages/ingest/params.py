@@ -20,7 +20,7 @@ class IngestParams:
     synthesis_rounds: int = 3
     """Batches per instance: each later round retries only the (action, part) requests that are still
     short of their quota, from new start points (hard actions get more tries, easy ones stop early).
-    The third round lifted earphone Lift 6 -> 12 and Wrap-grasp 8 -> 11 on the default profile."""
+    Default profile: earphone Lift 6 and Wrap-grasp 8 with 2 rounds; 12-16 and 9-12 with 3 (three runs)."""
     optimisation_steps: int = 25
     """Adam steps of the grasp energy."""
     null_per_instance: int = 2

@@ -28,8 +28,8 @@ class PseudoLabelParams:
     dropout: float = 0.5
     """Dropout in the classification head."""
     epochs: int = 80
-    """Training epochs of round 1 (from scratch, on the labelled train split; at 40 the default
-    profile's test accuracy was 0.917, at 80 0.944)."""
+    """Training epochs of round 1 (from scratch, on the labelled train split; on the default
+    profile's earlier 2030-sample world test accuracy was 0.917 at 40, 0.944 at 80)."""
     round_epochs: int = 15
     """Training epochs of each later round, warm-started from the previous round's weights."""
     batch_size: int = 32
@@ -57,8 +57,9 @@ class PseudoLabelParams:
     fallback_threshold: float = 0.9
     """Threshold used when even the pooled val set has fewer than min_val_per_class correct predictions."""
     max_rounds: int = 2
-    """Most self-training rounds (default profile, 5 rounds: coverage 0.961 after round 2 at precision
-    0.958, 0.983 after round 5 at 0.954 — rounds 3-5 took ~7 min to accept 18 samples, 14 of them right)."""
+    """Most self-training rounds (default profile's earlier 2030-sample world, 5 rounds: coverage
+    0.961 after round 2 at precision 0.958, 0.983 after round 5 at 0.954 — rounds 3-5 took ~7 min to
+    accept 18 samples, 14 of them right)."""
     sheet_size: int = 100
     """Accepted pseudo-labels per round put on the validation sheet (drawn at random, seeded)."""
     sheet_image_px: int = 200
