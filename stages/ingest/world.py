@@ -21,16 +21,28 @@ NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the obje
 
 
 def plan_instances(p) -> list[dict]:
-    """Every instance to build: id, category, pool, split. Splits cycle through a pattern made from
-    split_fractions, offset per category so that even one instance per category covers all splits."""
-    pattern = [s for s, f in zip(SPLITS, p.split_fractions) for _ in range(round(10 * f))]
+    """Every instance to build: id, category, pool, split. Each pool's instances of a category take
+    consecutive places of a 10-long split pattern, from a place that moves on by 3 per category (so
+    one instance per category still covers every split) and by half the pattern for the unlabelled
+    pool; the pattern spreads each split's places evenly, so that 7 consecutive ones always hold a
+    test and a val instance (with the splits in blocks, a category could get none)."""
+    pattern = split_pattern(p.split_fractions)
     plan = []
     for c, category in enumerate(CATEGORIES):
-        for pool, count in zip(POOLS, (p.labelled_instances, p.unlabelled_instances)):
+        for k, (pool, count) in enumerate(zip(POOLS, (p.labelled_instances, p.unlabelled_instances))):
+            start = 3 * c + k * len(pattern) // 2
             for i in range(count):
                 plan.append({"object_id": f"{category}-{pool[0]}{i:03d}", "category": category, "pool": pool,
-                             "split": pattern[(3 * c + i) % len(pattern)]})
+                             "split": pattern[(start + i) % len(pattern)]})
     return plan
+
+
+def split_pattern(fractions, length: int = 10) -> list[str]:
+    """`length` splits in the given shares, each split's places spread evenly: (0.6, 0.2, 0.2) gives
+    train train val test train train train val test train."""
+    counts = [round(length * f) for f in fractions]
+    places = [((k + 0.5) / n, s) for s, n in zip(SPLITS, counts) for k in range(n)]
+    return [s for _, s in sorted(places, key=lambda x: (x[0], SPLITS.index(x[1])))]
 
 
 @functools.lru_cache(maxsize=2)

@@ -10,7 +10,7 @@ from pipeline.shards import Shard
 from schemas.ingest import SPLITS
 from schemas.taxonomy import CATEGORIES, HOLDING_ACTIONS, NO_GRASP, NULL
 from stages.ingest.params import IngestParams
-from stages.ingest.world import build_instance, plan_instances
+from stages.ingest.world import build_instance, plan_instances, split_pattern
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -21,6 +21,21 @@ def test_plan_has_every_category_in_both_pools_and_every_split_with_one_instance
     assert {(p["category"], p["pool"]) for p in plan} == {(c, pool) for c in CATEGORIES for pool in ("labelled", "unlabelled")}
     assert {p["split"] for p in plan if p["pool"] == "labelled"} == set(SPLITS)
     assert len({p["object_id"] for p in plan}) == len(plan)
+
+
+def test_default_plan_gives_every_category_unseen_test_and_val_objects_in_both_pools():
+    plan = plan_instances(IngestParams())
+    for category in CATEGORIES:
+        for pool in ("labelled", "unlabelled"):
+            splits = [p["split"] for p in plan if p["category"] == category and p["pool"] == pool]
+            assert {"test", "val"} <= set(splits), (category, pool, splits)
+            assert splits.count("train") >= 3
+
+
+def test_split_pattern_spreads_each_split_evenly():
+    assert split_pattern((0.6, 0.2, 0.2)) == ["train", "train", "val", "test", "train",
+                                              "train", "train", "val", "test", "train"]
+    assert sorted(split_pattern((0.5, 0.3, 0.2))) == sorted(["train"] * 5 + ["val"] * 3 + ["test"] * 2)
 
 
 def test_split_fractions_must_sum_to_one():
