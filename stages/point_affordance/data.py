@@ -23,6 +23,8 @@ class Objects:
     nearest: np.ndarray    # (O, P, 3) int64 the 3 nearest centres of each point (index into M)
     weights: np.ndarray    # (O, P, 3) float32 inverse-distance weights, rows sum to 1
     affords: np.ndarray    # (O, P, 10) bool: the point's part affords class c
+    part_index: np.ndarray | None = None      # (O, P) int: the point's part, into part_names[o]
+    part_names: list[list[str]] | None = None  # per object, its part names in part-index order
 
     def row(self, object_id: str) -> int:
         return self._rows[object_id]
@@ -64,7 +66,8 @@ def load_objects(path, groups: int, group_size: int, log) -> Objects:
         centres.append(c), grouped.append(g), nearest.append(n), weights.append(w)
         progress.advance()
     return Objects([o["object_id"] for o in table], [o["category"] for o in table], [o["split"] for o in table],
-                   xyz, normals, np.stack(centres), np.stack(grouped), np.stack(nearest), np.stack(weights), affords)
+                   xyz, normals, np.stack(centres), np.stack(grouped), np.stack(nearest), np.stack(weights), affords,
+                   part_index[[o["row"] for o in table]], [json.loads(o["part_names_json"]) for o in table])
 
 
 def normalise(points: np.ndarray) -> np.ndarray:
@@ -106,8 +109,18 @@ def action_rows(instructions: list[dict], objects: Objects, where: str) -> list[
 
 
 def ground_truth(objects: Objects, rows: list[dict]) -> np.ndarray:
-    """(n, P) float32: 1 where the point's part affords the row's instructed action."""
-    return np.stack([objects.affords[r["object_row"], :, r["label"]] for r in rows]).astype(np.float32)
+    """(n, P) float32: 1 on the points of the part the instruction points at: the part it names when
+    that part affords the instructed action (a pot is lifted by its handle or by its lid's knob, and
+    the instruction says which), else every part of the object that affords the action."""
+    out = np.zeros((len(rows), objects.xyz.shape[1]), np.float32)
+    for i, r in enumerate(rows):
+        o = r["object_row"]
+        affords = objects.affords[o, :, r["label"]]
+        names = objects.part_names[o] if objects.part_names is not None else []
+        named = np.isin(objects.part_index[o], [j for j, n in enumerate(names) if n == r.get("part")]) \
+            if r.get("part") in names else np.zeros_like(affords)
+        out[i] = (named & affords) if (named & affords).any() else affords
+    return out
 
 
 def batch(objects: Objects, embeddings, rows: list[dict], xyz=None, repeats: int = 1):

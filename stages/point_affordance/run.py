@@ -109,7 +109,7 @@ def robustness(ctx, model, objects, embeddings, rows, maps, gt) -> dict[str, flo
     rng = ctx.rng("robustness")
     by = {}
     for r in rows:
-        by.setdefault((r["category"], r["label"]), set()).add(r["text_row"])
+        by.setdefault((r["category"], r["label"]), set()).add((r["text_row"], r.get("part", "")))
     bank = {k: sorted(v) for k, v in by.items()}
     out = {}
     for probe in ("wrong_action", "wrong_category"):
@@ -124,8 +124,8 @@ def robustness(ctx, model, objects, embeddings, rows, maps, gt) -> dict[str, flo
                        [k for k in bank if k[0] != r["category"]]
             if keys:
                 key = keys[int(rng.integers(len(keys)))]
-                text_row = bank[key][int(rng.integers(len(bank[key])))]
-                pairs.append((i, {**r, "text_row": text_row, "label": key[1]}))
+                text_row, part = bank[key][int(rng.integers(len(bank[key])))]
+                pairs.append((i, {**r, "text_row": text_row, "label": key[1], "part": part}))
         if not pairs:
             continue
         wrong = predict(model, objects, embeddings, [w for _, w in pairs], ctx.params.eval_batch_size)

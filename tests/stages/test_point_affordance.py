@@ -9,7 +9,7 @@ import torch
 
 from pipeline.context import Context
 from pipeline.progress import Logger
-from schemas.taxonomy import HANDLE_GRASP, PRESS, SUPPORT, WRAP_GRASP
+from schemas.taxonomy import HANDLE_GRASP, LIFT, PRESS, SUPPORT, WRAP_GRASP
 from stages.instructions.embed import encode
 from stages.point_affordance import data, scores
 from stages.point_affordance.model import PointAffordanceNet, dice_loss, focal_loss
@@ -128,7 +128,7 @@ def test_training_killed_after_a_checkpoint_resumes_to_the_same_weights(tmp_path
         assert torch.equal(a, b), k
 
 
-def test_ground_truth_is_the_points_of_the_parts_affording_the_instructed_action(tmp_path):
+def test_ground_truth_is_the_named_part_affording_the_instructed_action_or_all_that_do(tmp_path):
     import pyarrow as pa
     import pyarrow.parquet as pq
 
@@ -137,19 +137,24 @@ def test_ground_truth_is_the_points_of_the_parts_affording_the_instructed_action
     (tmp_path / "objects").mkdir()
     pq.write_table(pa.Table.from_pylist([{"object_id": "mug-0", "category": "mug", "split": "test", "row": 0,
                                           "part_names_json": '["body", "handle", "bottom"]',
-                                          "part_affordances_json": "[[5], [1, 4], []]"}]), tmp_path / layout.OBJECTS_TABLE)
+                                          "part_affordances_json": "[[5, 4], [1, 4], []]"}]), tmp_path / layout.OBJECTS_TABLE)
     xyz = cloud(64)[None]
     np.save(tmp_path / layout.OBJECT_POINTS, xyz)
     np.save(tmp_path / layout.OBJECT_NORMALS, xyz)
     part = (np.arange(64) % 3).astype(np.int16)[None]
     np.save(tmp_path / layout.OBJECT_PART_INDEX, part)
     objects = data.load_objects(tmp_path, 8, 8, Logger("t"))
-    rows = data.action_rows([{"instruction_id": f"s/{k}", "object_id": "mug-0", "label": label, "text_row": 0}
-                             for k, label in enumerate((HANDLE_GRASP, WRAP_GRASP, 0, SUPPORT))], objects, "test")
-    assert [r["label"] for r in rows] == [HANDLE_GRASP, WRAP_GRASP, SUPPORT]   # Null instructs no region
-    gt = data.ground_truth(objects, rows)
-    assert np.array_equal(gt[0], (part[0] == 1).astype(np.float32))
-    assert np.array_equal(gt[1], (part[0] == 0).astype(np.float32))
+    asked = [(HANDLE_GRASP, "handle"), (WRAP_GRASP, "body"), (0, "bottom"), (SUPPORT, "body"), (LIFT, "handle"),
+             (LIFT, ""), (LIFT, "bottom")]
+    rows = data.action_rows([{"instruction_id": f"s/{k}", "object_id": "mug-0", "label": label, "part": name,
+                              "text_row": 0} for k, (label, name) in enumerate(asked)], objects, "test")
+    assert [r["label"] for r in rows] == [HANDLE_GRASP, WRAP_GRASP, SUPPORT, LIFT, LIFT, LIFT]   # Null instructs no region
+    gt = data.ground_truth(objects, rows).astype(bool)
+    assert np.array_equal(gt[0], part[0] == 1)
+    assert np.array_equal(gt[1], part[0] == 0)
     assert not gt[2].any()                         # no part of this mug affords Support
+    assert np.array_equal(gt[3], part[0] == 1)     # Lift by the handle, as the instruction says
+    assert np.array_equal(gt[4], part[0] <= 1)     # no part named: every part that affords Lift
+    assert np.array_equal(gt[5], part[0] <= 1)     # the named part does not afford Lift: the same
     with pytest.raises(ValueError, match=r"instruction x/0: field 'object_id' = 'cup-9' is not an ingest object"):
         data.action_rows([{"instruction_id": "x/0", "object_id": "cup-9", "label": 1}], objects, "test")
