@@ -114,7 +114,9 @@ SHEET_CSV = "sheet/stimuli.csv"
 STIMULI_TABLE = "sheet/stimuli.parquet"
 SEGMENTATION_PREVIEW = "previews/grid.png"
 IOU_COLUMNS = {"image_id": "string", "action": "string", "iou": "float32",
-               "true_pixels": "int32", "mask_pixels": "int32"}
+               "true_pixels": "int32", "mask_pixels": "int32",
+               "whole_object_iou": "float32",   # the IoU of the object's whole foreground mask: the no-localisation baseline
+               "map_auc": "float32"}   # how well the normalised map ranks the true pixels above the rest of the object; NaN if one side is empty
 STIMULUS_COLUMNS = {
     "stimulus_id": "string", "image_id": "string",
     "predicted_action": "string",    # the action with the highest predicted score: the one segmented

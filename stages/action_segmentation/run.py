@@ -30,7 +30,8 @@ def run(ctx):
     ctx.metrics.update(iou_metrics(ious, preds))
     ctx.metrics.update(sheet.score_verdicts(ctx, stimuli))
     sheet.write_preview(ctx, views, preds, masks, size)
-    ctx.log(f"mean IoU {ctx.metrics['iou_mean']:.3f} over {len(ious)} (image, action) pairs; "
+    ctx.log(f"mean IoU {ctx.metrics['iou_mean']:.3f} over {len(ious)} (image, action) pairs (whole-object mask "
+            f"{ctx.metrics['iou_whole_object_mean']:.3f}, map AUC {ctx.metrics['map_auc_mean']:.3f}); "
             f"sheet with {len(stimuli)} stimuli")
 
 
@@ -48,12 +49,14 @@ def segment_images(shard) -> dict:
     for item in shard.items:
         view, rgb = views[item["row"]], np.asarray(images[item["row"]])
         sal = np.asarray(saliency[item["saliency_row"]], dtype=np.float32)
-        masks, _ = segment.segment(rgb, sal, shard.params)
+        masks, maps, fg = segment.segment(rgb, sal, shard.params)
         truth = true_masks(np.asarray(part_masks[item["row"]]), parts, view["object_id"])
         for a, action in enumerate(layout.HAND_ACTIONS):
             if truth[a].any():
                 ious.append({"image_id": view["image_id"], "action": action, "iou": segment.iou(masks[a], truth[a]),
-                             "true_pixels": int(truth[a].sum()), "mask_pixels": int(masks[a].sum())})
+                             "true_pixels": int(truth[a].sum()), "mask_pixels": int(masks[a].sum()),
+                             "whole_object_iou": segment.iou(fg, truth[a]),
+                             "map_auc": segment.map_auc(maps[a], truth[a], fg)})
         packed.append(np.packbits(masks, axis=-1))
     return {"masks": np.stack(packed), "iou": ious}
 
@@ -78,7 +81,9 @@ def write_masks(ctx, masks, ious) -> None:
 
 def iou_metrics(ious, preds) -> dict:
     """Mean IoU per action and overall over (image, action) pairs with a non-empty true mask, and for
-    each image's top predicted action alone (the mask the paper's sheet shows)."""
+    each image's top predicted action alone (the mask the paper's sheet shows); the whole-object mask's
+    IoU beside it (what a map that localises nothing earns), and the normalised maps' AUC at telling
+    the true parts from the rest of the object (0.5: no localisation)."""
     m = {"iou_pairs": len(ious)}
     by_pair = {(r["image_id"], r["action"]): r["iou"] for r in ious}
     top = [by_pair.get((q["image_id"], max(layout.HAND_ACTIONS, key=lambda a: q[a]))) for q in preds]
@@ -87,9 +92,18 @@ def iou_metrics(ious, preds) -> dict:
     m["iou_top_action_pairs"] = len(top)
     values = [r["iou"] for r in ious]
     m["iou_mean"] = float(np.mean(values)) if values else 0.0
+    m["iou_whole_object_mean"] = float(np.mean([r["whole_object_iou"] for r in ious])) if ious else 0.0
+    m["map_auc_mean"] = _nanmean([r["map_auc"] for r in ious])
     for a in layout.HAND_ACTIONS:
         v = [r["iou"] for r in ious if r["action"] == a]
         m[f"iou_{a}"] = float(np.mean(v)) if v else 0.0
         m[f"iou_{a}_pairs"] = len(v)
         m[f"empty_masks_{a}"] = sum(r["mask_pixels"] == 0 for r in ious if r["action"] == a)
+        m[f"iou_whole_object_{a}"] = float(np.mean([r["whole_object_iou"] for r in ious if r["action"] == a] or [0.0]))
+        m[f"map_auc_{a}"] = _nanmean([r["map_auc"] for r in ious if r["action"] == a])
     return m
+
+
+def _nanmean(values) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")

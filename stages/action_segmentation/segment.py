@@ -57,12 +57,25 @@ def grabcut(rgb: np.ndarray, fg: np.ndarray, score: np.ndarray, candidate: float
     return (init == cv2.GC_FGD) | (init == cv2.GC_PR_FGD)
 
 
-def segment(rgb, saliency, p) -> tuple[np.ndarray, np.ndarray]:
-    """Masks (4, S, S) bool and the normalised maps (4, S, S) of one image."""
+def segment(rgb, saliency, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Masks (4, S, S) bool, the normalised maps (4, S, S) and the foreground (S, S) of one image."""
     fg = foreground_mask(rgb)
     maps = action_maps(saliency, fg, p.blur)
     masks = np.stack([grabcut(rgb, fg, m, p.candidate, p.sure, p.grabcut_iterations) for m in maps])
-    return masks, maps
+    return masks, maps, fg
+
+
+def map_auc(score: np.ndarray, truth: np.ndarray, fg: np.ndarray) -> float:
+    """Probability that a true pixel of the object scores above a pixel of the rest of the object
+    (ties count half): 0.5 when the map says nothing about where the parts are. NaN if either side
+    is empty."""
+    from scipy.stats import rankdata
+
+    pos, neg = score[fg & truth], score[fg & ~truth]
+    if not len(pos) or not len(neg):
+        return float("nan")
+    ranks = rankdata(np.concatenate([pos, neg]))
+    return float((ranks[:len(pos)].sum() - len(pos) * (len(pos) + 1) / 2) / (len(pos) * len(neg)))
 
 
 def iou(mask: np.ndarray, truth: np.ndarray) -> float:

@@ -32,8 +32,9 @@ def test_saliency_on_one_part_segments_that_part_for_its_action_and_not_for_the_
     saliency = np.full((4, 48, 48), 0.1, np.float32)
     saliency[1, 12:36, 12:24] = 5.0   # clench is salient on the left block (saliency at half resolution)
     saliency[2, 12:36, 24:36] = 5.0   # poke on the right block
-    masks, maps = segment.segment(rgb, saliency, ActionSegmentationParams())
+    masks, maps, fg = segment.segment(rgb, saliency, ActionSegmentationParams())
     assert maps.max() <= 1.0 + 1e-6
+    assert segment.map_auc(maps[1], left, fg) > 0.9 and segment.map_auc(maps[2], left, fg) < 0.1
     assert segment.iou(masks[1], left) > 0.8
     assert segment.iou(masks[2], ~left & segment.foreground_mask(rgb)) > 0.8
     assert segment.iou(masks[1], masks[2]) < 0.1
@@ -45,9 +46,18 @@ def test_an_action_with_weaker_gradients_overall_still_gets_the_part_it_looks_at
     saliency[1, 12:36, 12:24] = 5.0                  # clench: strong gradients, on the left block
     saliency[2] = 0.01
     saliency[2, 12:36, 24:36] = 0.5                  # poke: ten times weaker everywhere, on the right block
-    masks, _ = segment.segment(rgb, saliency, ActionSegmentationParams())
+    masks, _, _ = segment.segment(rgb, saliency, ActionSegmentationParams())
     assert segment.iou(masks[2], ~left & segment.foreground_mask(rgb)) > 0.8
     assert segment.iou(masks[1], left) > 0.8
+
+
+def test_map_auc_is_a_half_for_a_flat_map_and_ranks_ties_half():
+    fg = np.ones((4, 4), bool)
+    truth = np.zeros((4, 4), bool)
+    truth[:2] = True
+    assert segment.map_auc(np.ones((4, 4)), truth, fg) == 0.5
+    assert segment.map_auc(truth.astype(float), truth, fg) == 1.0
+    assert np.isnan(segment.map_auc(np.ones((4, 4)), fg, fg))     # no pixel of the object outside the truth
 
 
 def test_box_filter_scales_with_the_image_side():
