@@ -163,6 +163,19 @@ def _key_caps(keys, pitch: float, frac: float, z_of_y, height: float):
     return caps
 
 
+def _key_deck(keys, pitch: float, z_of_y):
+    """A plate 0.5 mm proud of the surface, under the whole key field: the keyboard area, which a
+    per-vertex annotator paints as the keys (without it the surface showing between the caps would
+    belong to the slab or base, a fine checkerboard inside the area the keys afford)."""
+    x_lo = min(x - span * pitch / 2 for x, _, span in keys)
+    x_hi = max(x + span * pitch / 2 for x, _, span in keys)
+    y_lo, y_hi = min(y for _, y, _ in keys) - pitch / 2, max(y for _, y, _ in keys) + pitch / 2
+    r = 0.0002
+    corners = [(x, y, z_of_y(y) + dz) for x in (x_lo + r, x_hi - r) for y in (y_lo + r, y_hi - r)
+               for dz in (-0.001, 0.0005 - r)]
+    return g.rounded_hull(corners, r)
+
+
 def _bag(p):
     w, d, h, r = p["width"], p["depth"], p["height"], p["corner_radius"]
     wt = p["top_taper"] * w
@@ -269,8 +282,12 @@ def _keyboard(p):
     pitch, margin = p["key_pitch"], p["margin"]
     rows = min(6, int((d - 2 * margin) // pitch))
     keys = _key_grid(w - 2 * margin, -d / 2 + margin + pitch / 2, rows, pitch, space_row=True)
-    caps = _key_caps(keys, pitch, p["key_frac"], lambda y: t + rise * (y + d / 2) / d, p["key_height"])
-    return {"slab": [slab], "keys": caps}
+
+    def top(y):  # the slab's top under a key row
+        return t + rise * (y + d / 2) / d
+
+    caps = _key_caps(keys, pitch, p["key_frac"], top, p["key_height"])
+    return {"slab": [slab], "keys": [_key_deck(keys, pitch, top), *caps]}
 
 
 def _knife(p):
@@ -296,7 +313,7 @@ def _laptop(p):
     pitch = p["key_pitch"]
     y_back = d / 2 - 0.025
     keys = _key_grid(w - 0.04, y_back - 5.5 * pitch, 6, pitch, space_row=True)
-    caps = _key_caps(keys, pitch, 0.82, lambda y: bt, p["key_height"])
+    caps = [_key_deck(keys, pitch, lambda y: bt), *_key_caps(keys, pitch, 0.82, lambda y: bt, p["key_height"])]
     theta = np.radians(p["open_angle_deg"])
     along = np.array([0, -np.cos(theta), np.sin(theta)])   # from the hinge to the lid's free edge
     back = np.array([0, np.sin(theta), np.cos(theta)])     # the lid's outer (non-screen) side
