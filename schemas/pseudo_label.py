@@ -7,7 +7,7 @@
     sheets/round-<k>.csv
     rounds.json                per round: thresholds (value, source, val count), counts, verdicts, stop reason
     plots/confusion-test.png   confusion matrix of the last round's classifier on the test split
-    plots/confusion.json       confusion matrices per labelled split
+    plots/confusion.json       confusion matrices per labelled split, and the val/test samples it gets wrong
     metrics.json               per-round and final figures
 
 `label` is the class downstream stages train on: the labelled pool's own label, an accepted

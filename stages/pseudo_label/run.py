@@ -232,6 +232,19 @@ def final_metrics(ctx, samples, labels: Labels, probs, unlabelled, truth, histor
         m[f"status_{status}"] = int((labels.status == status).sum())
 
 
+def misclassified(samples, probs) -> list[dict]:
+    """The labelled val and test samples the last round's classifier gets wrong, for error analysis."""
+    out = []
+    for split in ("val", "test"):
+        for i in samples.where("labelled", split):
+            predicted = int(probs[i].argmax())
+            if predicted != samples.label[i]:
+                out.append({"sample_id": samples.ids[i], "category": samples.category[i], "split": split,
+                            "true": AFFORDANCES[samples.label[i]], "predicted": AFFORDANCES[predicted],
+                            "confidence": round(float(probs[i, predicted]), 4)})
+    return out
+
+
 def write_outputs(ctx, samples, labels: Labels, model, probs, history, stop) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -260,7 +273,7 @@ def write_outputs(ctx, samples, labels: Labels, model, probs, history, stop) -> 
         idx = samples.where("labelled", split)
         matrices[split] = report.confusion(samples.label[idx], probs[idx].argmax(1)).tolist()
     ctx.write_json(layout.CONFUSION_JSON, {"classes": list(AFFORDANCES), "rows": "true", "columns": "predicted",
-                                           **matrices})
+                                           **matrices, "errors": misclassified(samples, probs)})
     report.plot_confusion(ctx.out / layout.CONFUSION_PNG, np.array(matrices["test"]),
                           f"test split (unseen instances), {sum(map(sum, matrices['test']))} samples, "
                           f"round {len(history)} classifier")

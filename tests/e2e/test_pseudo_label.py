@@ -28,6 +28,12 @@ def test_pseudo_label_labels_every_ingest_sample_and_reports_its_figures(store):
     for key in ("accuracy_test", "precision_accepted", "baseline_accept_all_precision", "round1_coverage"):
         assert 0 <= metrics[key] <= 1
     assert (a / layout.CONFUSION_PNG).stat().st_size > 0 and (a / layout.CLASSIFIER).stat().st_size > 0
+    confusion = json.loads((a / layout.CONFUSION_JSON).read_text())
+    for split in ("val", "test"):
+        matrix = confusion[split]
+        wrong = sum(sum(row) for row in matrix) - sum(matrix[c][c] for c in range(len(matrix)))
+        errors = [e for e in confusion["errors"] if e["split"] == split]
+        assert len(errors) == wrong and all(e["true"] != e["predicted"] for e in errors)
 
 
 @pytest.fixture(scope="module")
