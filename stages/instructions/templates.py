@@ -170,9 +170,15 @@ PURPOSES: dict[tuple[str, int], tuple[str, ...]] = {
     ("knife", HANDLE_GRASP): ("to cut with it",), ("scissors", HANDLE_GRASP): ("to cut paper",),
     ("scissors", LEVER): ("to cut",), ("bag", HANDLE_GRASP): ("to carry it",), ("bag", LIFT): ("to carry it",),
     ("bag", SUPPORT): ("to keep it from tipping",), ("bag", PULL): ("to bring it closer",),
-    ("pot", HANDLE_GRASP): ("to move it off the stove",), ("pot", LIFT): ("to move it", "to take the lid off"),
+    ("pot", HANDLE_GRASP): ("to move it off the stove",), ("pot", LIFT): ("to move it",),
     ("pot", PULL): ("to take the lid off",), ("pot", SUPPORT): ("to carry it",),
     ("earphone", HANDLE_GRASP): ("to pick it up",), ("earphone", PRESS): ("to adjust the fit",),
+}
+
+# Where one action has another purpose on another part: a pot lifted by its lid knob loses its lid,
+# lifted by its handles it moves (the purpose must not point at a part the hand is not on).
+PART_PURPOSES: dict[tuple[str, int, str], tuple[str, ...]] = {
+    ("pot", LIFT, "lid-knob"): ("to take the lid off",),
 }
 
 # Verbs (regexes, word-bounded) that make a sentence an instruction of each class: an LLM reply passes
@@ -201,8 +207,8 @@ def part_name(part: str) -> str:
     return PART_NAMES.get(part, part.replace("-", " "))
 
 
-def purposes(category: str, label: int) -> tuple[str, ...]:
-    return PURPOSES.get((category, label), GENERIC_PURPOSES[label])
+def purposes(category: str, label: int, part: str) -> tuple[str, ...]:
+    return PART_PURPOSES.get((category, label, part)) or PURPOSES.get((category, label), GENERIC_PURPOSES[label])
 
 
 def fill(template: str, category: str, part: str, purpose: str) -> str:
@@ -216,7 +222,7 @@ def write(label: int, category: str, part: str, n: int, rng) -> list[str]:
     bank = TEMPLATES[label]
     if n > len(bank):
         raise ValueError(f"{n} instructions asked for class {label}, which has {len(bank)} phrasings")
-    whys = purposes(category, label)
+    whys = purposes(category, label, part)
     texts = []
     for t in rng.choice(len(bank), n, replace=False):
         template = bank[int(t)]

@@ -15,7 +15,7 @@ from pipeline.progress import Logger
 from schemas import ingest as ingest_layout
 from schemas import instructions as layout
 from schemas import pseudo_label as labels_layout
-from schemas.taxonomy import ACTIONS, AFFORDANCES, HANDLE_GRASP, NO_GRASP, NULL, TWIST, WRAP_GRASP
+from schemas.taxonomy import ACTIONS, AFFORDANCES, HANDLE_GRASP, LIFT, NO_GRASP, NULL, SUPPORT, TWIST, WRAP_GRASP
 from stages.instructions import embed, llm, templates
 from stages.instructions.params import InstructionsParams
 from stages.instructions.run import Writer, run
@@ -32,10 +32,16 @@ def test_every_template_names_the_object_and_an_action_of_its_class_for_every_pa
         for part, affordances in parts.items():
             for label in affordances or (NULL,):
                 for template in templates.TEMPLATES[label]:
-                    for why in ("",) + templates.purposes(category, label):
+                    for why in ("",) + templates.purposes(category, label, part):
                         text = templates.fill(template, category, part, why)
                         assert llm.check(text, label, category) == "", (text, AFFORDANCES[label])
                         assert "{" not in text and text[0].isupper() and text.endswith(".")
+
+
+def test_a_purpose_never_points_at_another_part():
+    assert templates.purposes("pot", LIFT, "lid-knob") == ("to take the lid off",)
+    assert all("lid" not in why for why in templates.purposes("pot", LIFT, "handle"))
+    assert templates.purposes("mug", SUPPORT, "bottom") == ("to prevent spills",)
 
 
 def test_templates_are_deterministic_for_a_seed_and_distinct_within_a_sample():
