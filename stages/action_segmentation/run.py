@@ -99,7 +99,8 @@ def iou_metrics(ious, preds) -> dict:
         m[f"iou_{a}"] = float(np.mean(v)) if v else 0.0
         m[f"iou_{a}_pairs"] = len(v)
         m[f"empty_masks_{a}"] = sum(r["mask_pixels"] == 0 for r in ious if r["action"] == a)
-        m[f"iou_whole_object_{a}"] = float(np.mean([r["whole_object_iou"] for r in ious if r["action"] == a] or [0.0]))
+        whole = [r["whole_object_iou"] for r in ious if r["action"] == a]
+        m[f"iou_whole_object_{a}"] = float(np.mean(whole)) if whole else 0.0
         m[f"map_auc_{a}"] = _nanmean([r["map_auc"] for r in ious if r["action"] == a])
     return m
 

@@ -67,7 +67,7 @@ def load_objects(path, groups: int, group_size: int, log) -> Objects:
         progress.advance()
     return Objects([o["object_id"] for o in table], [o["category"] for o in table], [o["split"] for o in table],
                    xyz, normals, np.stack(centres), np.stack(grouped), np.stack(nearest), np.stack(weights), affords,
-                   part_index[[o["row"] for o in table]], [json.loads(o["part_names_json"]) for o in table])
+                   part_index, [json.loads(o["part_names_json"]) for o in table])
 
 
 def normalise(points: np.ndarray) -> np.ndarray:
@@ -116,10 +116,11 @@ def ground_truth(objects: Objects, rows: list[dict]) -> np.ndarray:
     for i, r in enumerate(rows):
         o = r["object_row"]
         affords = objects.affords[o, :, r["label"]]
-        names = objects.part_names[o] if objects.part_names is not None else []
-        named = np.isin(objects.part_index[o], [j for j, n in enumerate(names) if n == r.get("part")]) \
-            if r.get("part") in names else np.zeros_like(affords)
-        out[i] = (named & affords) if (named & affords).any() else affords
+        named = np.zeros_like(affords)
+        if objects.part_names is not None:
+            ids = [j for j, n in enumerate(objects.part_names[o]) if n == r.get("part")]
+            named = np.isin(objects.part_index[o], ids) & affords
+        out[i] = named if named.any() else affords
     return out
 
 
