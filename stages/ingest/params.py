@@ -21,6 +21,11 @@ class IngestParams:
     """Batches per instance: each later round retries only the (action, part) requests that are still
     short of their quota, from new start points (hard actions get more tries, easy ones stop early).
     Default profile: earphone Lift 6 and Wrap-grasp 8 with 2 rounds; 12-16 and 9-12 with 3 (three runs)."""
+    rescue_rounds: int = 3
+    """Further batches per instance, after synthesis_rounds, only for the (action, part) requests with
+    fewer than 2 accepted grasps: the hardest pairs (a bag strap's or a pot handle's Handle-grasp pass
+    1 try in 10–50, and on some instances never) then get more grasps where they can be had. Default
+    profile, rescuing only requests with none: bag and pot Handle-grasp 9 and 8 with 3 or 5 rounds."""
     optimisation_steps: int = 25
     """Adam steps of the grasp energy."""
     null_per_instance: int = 2
@@ -54,8 +59,9 @@ class IngestParams:
     """HO-3D: take every n-th frame of a sequence (consecutive frames are nearly the same grasp)."""
 
     def __post_init__(self):
-        if self.synthesis_rounds < 1:
-            raise ValueError(f"synthesis_rounds must be ≥ 1, got {self.synthesis_rounds}")
+        if self.synthesis_rounds < 1 or self.rescue_rounds < 0:
+            raise ValueError(f"synthesis_rounds must be ≥ 1 and rescue_rounds ≥ 0, got {self.synthesis_rounds}, "
+                             f"{self.rescue_rounds}")
         if self.labelled_instances < 1 or self.unlabelled_instances < 0:
             raise ValueError(f"labelled_instances must be ≥ 1 and unlabelled_instances ≥ 0, got "
                              f"{self.labelled_instances}, {self.unlabelled_instances}")

@@ -27,7 +27,8 @@ index). Optimising from random poses alone ends in local minima with fingers sho
 (measured on a mug: 0 of 36 candidates had 3 fingers on the target after 300 steps).
 
 Then each grasp is judged on the exact geometry: fingers on the target part, penetration volume
-(hoi.metrics), self-penetration, and in physics (hoi.physics): holding actions against gravity from 6
+(hoi.metrics), self-penetration — at the latest of its optimisation iterates (one every SNAPSHOT_EVERY
+steps) that passes them —, and in physics (hoi.physics): holding actions against gravity from 6
 directions, hooks hanging from the fingers (schemas.taxonomy says which actions are which).
 """
 from __future__ import annotations
@@ -135,6 +136,7 @@ OBJECT_POINTS = 256        # object points tested against the hand primitives
 PENETRATION_POINTS = 512   # hand surface points tested against the object SDF
 WEIGHTS = dict(contact=10.0, penetration=200.0, prior=0.02)
 LEARNING_RATES = dict(trans=3e-4, rot=2e-3, joints=1e-2)  # small steps: refinement, not search
+SNAPSHOT_EVERY = 5         # optimisation steps between the iterates `judge` may fall back to
 
 
 @dataclass
@@ -397,7 +399,9 @@ class GraspSynthesizer:
 
     # -- optimisation ---------------------------------------------------------------------------------
 
-    def optimise(self, c: Candidates, rng: np.random.Generator) -> dict[str, torch.Tensor]:
+    def optimise(self, c: Candidates, rng: np.random.Generator) -> list[dict[str, torch.Tensor]]:
+        """Adam on the energy from the closed hands; returns the iterates every SNAPSHOT_EVERY steps,
+        the last first (`judge` falls back to an earlier one where the last fails the geometry)."""
         object_points = torch.tensor(self.points[rng.choice(len(self.points), OBJECT_POINTS, replace=False)],
                                      dtype=torch.float32)
         trans = c.trans.clone().requires_grad_()
@@ -407,15 +411,19 @@ class GraspSynthesizer:
             {"params": [trans], "lr": LEARNING_RATES["trans"]},
             {"params": [rot6d], "lr": LEARNING_RATES["rot"]},
             {"params": [q_red], "lr": LEARNING_RATES["joints"]}])
-        for _ in range(self.steps):
-            energy = self.energy(trans, rot6d, q_red, c, object_points)
+        iterates = []
+        for step in range(self.steps + 1):
+            with torch.set_grad_enabled(step < self.steps):
+                energy = self.energy(trans, rot6d, q_red, c, object_points)
+            if step == self.steps or (step and step % SNAPSHOT_EVERY == 0):
+                iterates.append({"trans": trans.detach().clone(), "rot": rot6d_to_matrix(rot6d.detach()),
+                                 "q": self.hand.expand(q_red.detach()), "energy": energy["total"].detach()})
+            if step == self.steps:
+                break
             optimiser.zero_grad()
             energy["total"].sum().backward()
             optimiser.step()
-        with torch.no_grad():
-            energy = self.energy(trans, rot6d, q_red, c, object_points)
-        return {"trans": trans.detach(), "rot": rot6d_to_matrix(rot6d.detach()),
-                "q": self.hand.expand(q_red.detach()), "energy": energy["total"]}
+        return iterates[::-1]
 
     def energy(self, trans, rot6d, q_red, c: Candidates, object_points) -> dict[str, torch.Tensor]:
         h = self.hand
@@ -495,55 +503,102 @@ class Verdict:
     held_6dir: bool
 
 
-def judge(synth: GraspSynthesizer, grasp: dict, c: Candidates, voxels: np.ndarray, simulator,
-          max_penetration_cm3: float, max_displacement_cm: float) -> list[Verdict]:
-    """Check each optimised grasp on the exact geometry, and in physics: holding actions against
-    gravity from 6 directions, hooks with gravity pulling the object off the fingers (−approach)."""
-    from scipy.spatial import cKDTree
-
-    h = synth.hand
+def judge(synth: GraspSynthesizer, iterates: list[dict], c: Candidates, voxels: np.ndarray, simulator,
+          max_penetration_cm3: float, max_displacement_cm: float) -> tuple[dict, list[Verdict]]:
+    """Check each optimised grasp on the exact geometry (`_geometry`), and in physics: holding actions
+    against gravity from 6 directions, hooks with gravity pulling the object off the fingers (−approach).
+    iterates: the optimisation's snapshots, last first. A candidate is judged at the latest iterate that
+    passes the geometry (pushing out of the object can cost a hook its contact: measured on faucet
+    levers, 18 of 72 hooks passed after 5 steps, none after 25), at the last when none does.
+    Returns the judged grasps (one iterate's row each) and their verdicts."""
+    B = len(c.action)
+    at = np.zeros(B, dtype=int)                       # which iterate each candidate is judged at
+    geometry = _geometry(synth, iterates[0], c, np.arange(B), voxels, max_penetration_cm3)
+    for k, grasp in enumerate(iterates[1:], start=1):
+        failed = np.array([b for b in range(B) if geometry[b].reason])
+        if not len(failed):
+            break
+        for b, g in zip(failed, _geometry(synth, grasp, c, failed, voxels, max_penetration_cm3)):
+            if not g.reason:
+                at[b], geometry[b] = k, g
+    judged = {key: torch.stack([iterates[at[b]][key][b] for b in range(B)]) for key in iterates[0]}
     with torch.no_grad():
-        poses = h.forward_kinematics(grasp["trans"], grasp["rot"], grasp["q"])
-        surface = h.surface_points(poses).numpy()
-        inside = h.inside(torch.tensor(voxels, dtype=torch.float32).expand(len(surface), -1, -1), poses).numpy()
-        self_pen = h.self_penetration(poses).numpy()
-        shapes = hand_shapes(h, poses)
-    tree = cKDTree(synth.points)
+        shapes = hand_shapes(synth.hand, synth.hand.forward_kinematics(judged["trans"], judged["rot"], judged["q"]))
     verdicts = []
-    for b in range(len(surface)):
-        sdf = synth.sdf.signed_distance(surface[b])
-        touching = sdf <= CONTACT_M
-        _, nearest = tree.query(surface[b][touching])
-        touched_parts = synth.part_index[nearest]
-        target = np.atleast_1d(c.part[b])
-        groups_on_target = sum(
-            bool(np.isin(synth.part_index[tree.query(surface[b][idx][touching[idx]])[1]], target).any())
-            for g, idx in enumerate(synth.group_points) if c.group_mask[b, g] and touching[idx].any())
-        needed = max(1, int(np.ceil(0.6 * int(c.group_mask[b].sum()))))
-        volume = metrics.penetration_volume_cm3(voxels, inside[b])
-        contact = bool(touching.any())
-        displacement, held, reason = float("nan"), False, ""
-        if c.action[b] == NULL and not np.isin(touched_parts, target).all():
-            reason = "touches a part with an affordance"
-        elif groups_on_target < needed:
-            reason = "too few fingers on the target part"
-        elif volume > max_penetration_cm3:
-            reason = "penetration"
-        elif self_pen[b] > SELF_PENETRATION_M:
-            reason = "self-penetration"
-        elif c.action[b] in HOLDING_ACTIONS:
+    for b, g in enumerate(geometry):
+        displacement, held, reason = float("nan"), False, g.reason
+        if not reason and c.action[b] in HOLDING_ACTIONS:
             result = simulator.test(shapes[b], give_up_cm=max_displacement_cm)
             displacement, held = float(result.displacement_cm[0]), result.held(max_displacement_cm)
             if not held:
                 reason = "not held in all 6 gravity directions"
-        elif c.action[b] in HOOK_ACTIONS:
+        elif not reason and c.action[b] in HOOK_ACTIONS:
             pull = -c.approach[b].numpy()[None].astype(float)
             result = simulator.test(shapes[b], directions=pull, give_up_cm=HOOK_MAX_DISPLACEMENT_CM)
             displacement = float(result.displacement_cm[0])
             if not (result.contact_kept.all() and displacement < HOOK_MAX_DISPLACEMENT_CM):
                 reason = "not carried hanging from the hook"
-        verdicts.append(Verdict(reason == "", reason, contact, volume, displacement, held))
-    return verdicts
+        verdicts.append(Verdict(reason == "", reason, g.contact, g.penetration_volume_cm3, displacement, held))
+    return judged, verdicts
+
+
+@dataclass(frozen=True)
+class Geometry:
+    reason: str                  # "" when the grasp passes the geometric checks
+    contact: bool
+    penetration_volume_cm3: float
+
+
+def _geometry(synth: GraspSynthesizer, grasp: dict, c: Candidates, rows: np.ndarray, voxels: np.ndarray,
+              max_penetration_cm3: float) -> list[Geometry]:
+    """The geometric checks of the grasps in `rows`, cheapest first (a grasp's penetration volume is
+    measured only once its contacts pass, its self-penetration only once that passes): Null grasps
+    touch only Null parts, enough finger groups on the target part, penetration volume, self-penetration."""
+    from scipy.spatial import cKDTree
+
+    h = synth.hand
+    with torch.no_grad():
+        poses = h.forward_kinematics(grasp["trans"][rows], grasp["rot"][rows], grasp["q"][rows])
+        surface = h.surface_points(poses)
+        # The grid SDF is within √3·pitch of the exact one near the surface (a 1-Lipschitz function,
+        # interpolated between exact nodes), so only points it puts that close need the exact query.
+        near = (synth.sdf(surface) <= CONTACT_M + np.sqrt(3) * synth.sdf.pitch).numpy()
+        surface = surface.numpy()
+    tree = cKDTree(synth.points)
+    reasons, contact = [], []
+    for i, b in enumerate(rows):
+        touching = np.zeros(len(surface[i]), dtype=bool)
+        touching[near[i]] = synth.sdf.signed_distance(surface[i][near[i]]) <= CONTACT_M
+        touched_parts = synth.part_index[tree.query(surface[i][touching])[1]]
+        target = np.atleast_1d(c.part[b])
+        groups_on_target = sum(
+            bool(np.isin(synth.part_index[tree.query(surface[i][idx][touching[idx]])[1]], target).any())
+            for g, idx in enumerate(synth.group_points) if c.group_mask[b, g] and touching[idx].any())
+        needed = max(1, int(np.ceil(0.6 * int(c.group_mask[b].sum()))))
+        if c.action[b] == NULL and not np.isin(touched_parts, target).all():
+            reasons.append("touches a part with an affordance")
+        elif groups_on_target < needed:
+            reasons.append("too few fingers on the target part")
+        else:
+            reasons.append("")
+        contact.append(bool(touching.any()))
+    volume = np.full(len(rows), np.nan)
+    ok = np.flatnonzero([not r for r in reasons])
+    if len(ok):
+        with torch.no_grad():
+            inside = h.inside(torch.tensor(voxels, dtype=torch.float32).expand(len(ok), -1, -1), poses[ok]).numpy()
+        for j, i in enumerate(ok):
+            volume[i] = metrics.penetration_volume_cm3(voxels, inside[j])
+            if volume[i] > max_penetration_cm3:
+                reasons[i] = "penetration"
+    ok = np.flatnonzero([not r for r in reasons])
+    if len(ok):
+        with torch.no_grad():
+            self_pen = h.self_penetration(poses[ok]).numpy()
+        for j, i in enumerate(ok):
+            if self_pen[j] > SELF_PENETRATION_M:
+                reasons[i] = "self-penetration"
+    return [Geometry(r, t, float(v)) for r, t, v in zip(reasons, contact, volume)]
 
 
 def hand_shapes(hand: ShadowHand, poses: torch.Tensor) -> list:

@@ -18,6 +18,7 @@ if TYPE_CHECKING:
     from stages.ingest.synthesis import Verdict
 
 NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the object: near, not touching
+RESCUE_QUOTA = 2  # rescue rounds retry a request until it has this many accepted grasps
 
 
 def plan_instances(p) -> list[dict]:
@@ -80,17 +81,18 @@ def build_instance(shard) -> dict:
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
     tried: list[Tried] = []
     try:
-        for _ in range(p.synthesis_rounds):
+        for round_ in range(p.synthesis_rounds + p.rescue_rounds):
             candidates = synth.candidates(requests, rng)
             synth.close(candidates)
-            grasp = synth.optimise(candidates, rng)
+            iterates = synth.optimise(candidates, rng)
             if spec["pool"] == "unlabelled":
-                grasp = _add_pose_noise(hand, grasp, p.unlabelled_pose_noise_mm, rng)
-            verdicts = judge(synth, grasp, candidates, voxels, simulator, p.max_penetration_cm3, p.max_displacement_cm)
+                iterates = _add_pose_noise(hand, iterates, p.unlabelled_pose_noise_mm, rng)
+            grasp, verdicts = judge(synth, iterates, candidates, voxels, simulator, p.max_penetration_cm3,
+                                    p.max_displacement_cm)
             tried += [Tried(int(candidates.action[b]), candidates.part[b], grasp["trans"][b], grasp["rot"][b],
                             grasp["q"][b], float(grasp["energy"][b]), v) for b, v in enumerate(verdicts)]
             accepted = Counter(t.request for t in tried if t.verdict.accepted)
-            requests = [r for r in requests if accepted[_request(r[0], r[1])] < _quota(r[0], p)]
+            requests = still_wanted(requests, accepted, round_ + 1, p)
             if not requests:
                 break
     finally:
@@ -99,6 +101,17 @@ def build_instance(shard) -> dict:
     chosen += _no_grasps(synth, p.no_grasp_per_instance, rng)
     return _pack(spec, instance, points, normals, part_index, point_affordance(instance, part_index),
                  hand, chosen, tried)
+
+
+def still_wanted(requests: list[tuple], accepted: Counter, rounds_done: int, p) -> list[tuple]:
+    """The requests the next round retries: those short of their quota during the synthesis rounds,
+    after them (the rescue rounds) only those with fewer than RESCUE_QUOTA accepted grasps."""
+    def have(r):
+        return accepted[_request(r[0], r[1])]
+
+    if rounds_done < p.synthesis_rounds:
+        return [r for r in requests if have(r) < _quota(r[0], p)]
+    return [r for r in requests if have(r) < min(RESCUE_QUOTA, _quota(r[0], p))]
 
 
 @dataclass(frozen=True)
@@ -168,17 +181,18 @@ def _no_grasps(synth, count: int, rng) -> list[dict]:
     return out
 
 
-def _add_pose_noise(hand, grasp: dict, sigma_mm: float, rng) -> dict:
-    """Capture noise of the unlabelled pool: translation σ mm, rotation σ/2 degrees, joints 0.03σ rad."""
+def _add_pose_noise(hand, iterates: list[dict], sigma_mm: float, rng) -> list[dict]:
+    """Capture noise of the unlabelled pool: translation σ mm, rotation σ/2 degrees, joints 0.03σ rad;
+    one draw per grasp, the same for each of its optimisation iterates."""
     import torch
 
     from hoi.shadowhand import axis_angle_to_matrix
 
-    B = len(grasp["trans"])
-    trans = grasp["trans"] + torch.tensor(rng.normal(0, sigma_mm / 1000, (B, 3)), dtype=torch.float32)
+    B, J = iterates[0]["q"].shape
+    shift = torch.tensor(rng.normal(0, sigma_mm / 1000, (B, 3)), dtype=torch.float32)
     turn = axis_angle_to_matrix(torch.tensor(rng.normal(0, np.radians(sigma_mm / 2), (B, 3)), dtype=torch.float32))
-    q = hand.couple(grasp["q"] + torch.tensor(rng.normal(0, 0.03 * sigma_mm, grasp["q"].shape), dtype=torch.float32))
-    return {**grasp, "trans": trans, "rot": turn @ grasp["rot"], "q": q}
+    bend = torch.tensor(rng.normal(0, 0.03 * sigma_mm, (B, J)), dtype=torch.float32)
+    return [{**g, "trans": g["trans"] + shift, "rot": turn @ g["rot"], "q": hand.couple(g["q"] + bend)} for g in iterates]
 
 
 def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen, tried) -> dict:

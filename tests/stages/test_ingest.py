@@ -86,3 +86,15 @@ def test_no_code_but_the_writer_and_the_accessor_touches_the_sealed_truth():
                for p in (REPO / top).rglob("*.py") if pattern.search(p.read_text())}
     evaluation = {r for r in readers if Path(r).name.startswith("evaluate")}
     assert readers - evaluation <= allowed, f"training code reads the sealed truth: {sorted(readers - evaluation - allowed)}"
+
+
+def test_synthesis_rounds_retry_what_is_short_of_its_quota_and_rescue_rounds_what_has_almost_nothing():
+    from collections import Counter
+
+    from stages.ingest.world import _request, still_wanted
+
+    p = IngestParams(synthesis_rounds=2, grasps_per_action=3, null_per_instance=1)
+    requests = [(0, 1, 8), (2, 1, 8), (3, 2, 8), (4, 3, 8), (NULL, np.array([4, 5]), 8)]
+    accepted = Counter({_request(0, 1): 3, _request(2, 1): 1, _request(4, 3): 2, _request(NULL, np.array([4, 5])): 1})
+    assert still_wanted(requests, accepted, 1, p) == requests[1:4]                # below quota
+    assert still_wanted(requests, accepted, 2, p) == requests[1:3]                # below the rescue quota of 2
