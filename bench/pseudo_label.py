@@ -40,7 +40,7 @@ def _input_rate(params, n: int = 64) -> float:
               for _ in range(n)]
     t0 = time.perf_counter()
     for obj, hand in clouds:
-        sample_and_group(canonicalise(obj, hand), params.num_points, params.groups, params.group_size)
+        sample_and_group(canonicalise(obj, hand, np.eye(3)), params.num_points, params.groups, params.group_size)
     return n / (time.perf_counter() - t0)
 
 

@@ -6,8 +6,9 @@
                 with every sample, so there is no kinematic model to load and no keypoints
 
 Every sample carries hand surface points in the object frame, so stages that only need points
-(classifiers, per-point affordance) treat all hand models alike; a stage that learns hand
-parameters (the grasp model) works per hand model through `pose_vector` / `pose_from_vector`.
+(classifiers, per-point affordance) treat all hand models alike; the classifier also reads the hand's
+root orientation (`root_rotation`), which every model has. A stage that learns hand parameters (the
+grasp model) works per hand model through `pose_vector` / `pose_from_vector`.
 `hand_pose_json` holds, per model, exactly the keys of `HandModel.pose_fields`.
 """
 from __future__ import annotations
@@ -23,6 +24,7 @@ class HandModel:
     name: str
     pose_fields: tuple[tuple[str, int], ...]   # (key in hand_pose_json, length), in vector order
     has_keypoints: bool                         # False: samples' keypoints are NaN
+    rotation: tuple[str, str]                   # (key, "matrix" | "axis_angle" | "quat_wxyz"): root orientation
     doc: str
 
     @property
@@ -32,15 +34,29 @@ class HandModel:
     def pose_vector(self, pose: dict | str) -> np.ndarray:
         """The flat parameter vector (pose_dim,) float32 of one sample's hand_pose_json."""
         pose = json.loads(pose) if isinstance(pose, str) else pose
-        parts = []
-        for key, n in self.pose_fields:
-            if key not in pose:
-                raise ValueError(f"{self.name} hand pose: field {key!r} is missing (has {sorted(pose)})")
-            value = np.asarray(pose[key], dtype=np.float32).reshape(-1)
-            if value.size != n:
-                raise ValueError(f"{self.name} hand pose: field {key!r} has {value.size} values, expected {n}")
-            parts.append(value)
-        return np.concatenate(parts)
+        return np.concatenate([self._field(pose, key, n) for key, n in self.pose_fields])
+
+    def root_rotation(self, pose: dict | str) -> np.ndarray:
+        """(3, 3) float64: the hand's root frame (palm or wrist) in the object frame, column i = its axis i."""
+        from scipy.spatial.transform import Rotation
+
+        pose = json.loads(pose) if isinstance(pose, str) else pose
+        key, kind = self.rotation
+        value = self._field(pose, key, dict(self.pose_fields)[key]).astype(np.float64)
+        if kind == "matrix":
+            return value.reshape(3, 3)
+        if kind == "axis_angle":
+            return Rotation.from_rotvec(value).as_matrix()
+        w, x, y, z = value
+        return Rotation.from_quat([x, y, z, w]).as_matrix()
+
+    def _field(self, pose: dict, key: str, n: int) -> np.ndarray:
+        if key not in pose:
+            raise ValueError(f"{self.name} hand pose: field {key!r} is missing (has {sorted(pose)})")
+        value = np.asarray(pose[key], dtype=np.float32).reshape(-1)
+        if value.size != n:
+            raise ValueError(f"{self.name} hand pose: field {key!r} has {value.size} values, expected {n}")
+        return value
 
     def pose_from_vector(self, vector) -> dict:
         """Inverse of pose_vector: {key: list of floats}."""
@@ -56,12 +72,16 @@ class HandModel:
 
 HAND_MODELS: dict[str, HandModel] = {
     "shadowhand": HandModel("shadowhand", (("root_trans", 3), ("root_rot", 9), ("q", 24)), True,
+                            ("root_rot", "matrix"),
                             "ShadowHand: palm position (m), palm rotation matrix (row-major), 24 joint angles (rad)"),
     "mano": HandModel("mano", (("global_orient", 3), ("hand_pose", 45), ("betas", 10), ("transl", 3)), True,
+                      ("global_orient", "axis_angle"),
                       "MANO, smplx convention, flat hand mean: root axis-angle, 15×3 finger axis-angle, "
                       "10 shape coefficients, translation (m)"),
     "graspit16": HandModel("graspit16", (("root_trans", 3), ("root_quat_wxyz", 4), ("dofs", 16)), False,
-                           "GraspIt MANO port (AffordPose): palm position (m), palm quaternion (w, x, y, z), 16 joint values (rad)"),
+                           ("root_quat_wxyz", "quat_wxyz"),
+                           "GraspIt MANO port (AffordPose): palm position (m), palm quaternion (w, x, y, z), "
+                           "16 joint values (rad)"),
 }
 
 

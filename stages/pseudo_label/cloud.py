@@ -3,9 +3,13 @@
 Canonical frame: origin at the centre of the object's bounding box, the axes of the object's own
 frame (ingest writes every sample in it), and lengths divided by the object's radius (the largest
 distance of an object point from that origin), so every object fits the unit sphere and the hand
-keeps its pose relative to it. Each point carries two more channels: a flag (1 hand, 0 object) and
-its contact, exp(−d / CONTACT_SCALE_M) with d the metric distance to the nearest point of the other
-cloud, so the network sees which part of the object the hand touches and which of the hand touches it.
+keeps its pose relative to it. Each point carries more channels: a flag (1 hand, 0 object); its
+contact, exp(−d / CONTACT_SCALE_M) with d the metric distance to the nearest point of the other cloud,
+so the network sees which part of the object the hand touches and which of the hand touches it; and
+its position in the hand's own frame (axes: the hand model's root orientation; origin: the hand
+points' centroid; lengths / HAND_SCALE_M). The hand frame shows the hand's shape, and the object
+around it, apart from where the hand is: in the object frame alone the two are confounded, and the
+classifier learnt a category's grasps from their placement on its few training instances.
 """
 from __future__ import annotations
 
@@ -18,7 +22,8 @@ from schemas import ingest as layout
 
 HAND, OBJECT = 1.0, 0.0
 CONTACT_SCALE_M = 0.01   # 1 cm: touching points ~1, a finger's width away ~0.2
-CHANNELS = 5             # x, y, z, hand flag, contact
+HAND_SCALE_M = 0.1       # hand-frame lengths in units of 10 cm (a hand spans about 2)
+CHANNELS = 8             # x, y, z, hand flag, contact, x, y, z in the hand frame
 
 
 @dataclass
@@ -30,7 +35,7 @@ class Samples:
     pool: np.ndarray       # (n,) str
     split: np.ndarray      # (n,) str
     label: np.ndarray      # (n,) int64, UNLABELLED in the unlabelled pool
-    neighbourhoods: np.ndarray | None = None  # (n, G, k, CHANNELS) float32: xyz − centre, flag, contact
+    neighbourhoods: np.ndarray | None = None  # (n, G, k, CHANNELS) float32: xyz − centre, flag, contact, hand frame
     centres: np.ndarray | None = None         # (n, G, 3) float32
     clouds: np.ndarray | None = None          # (n, N, CHANNELS) float32: the sampled joint clouds (for the sheet)
 
@@ -64,8 +69,11 @@ def read_samples(ingest: Path) -> tuple[Samples, list[dict]]:
 
 
 def joint_clouds(ingest: Path, rows: list[dict]):
-    """Yield (object points (P, 3), hand points (H, 3)) per sample row, in the object frame."""
+    """Yield (object points (P, 3), hand points (H, 3), hand root rotation (3, 3)) per sample row, in the
+    object frame."""
     import pyarrow.parquet as pq
+
+    from hoi.hands import hand_model
 
     objects = pq.read_table(ingest / layout.OBJECTS_TABLE, columns=["object_id", "row"]).to_pylist()
     object_row = {o["object_id"]: o["row"] for o in objects}
@@ -77,20 +85,28 @@ def joint_clouds(ingest: Path, rows: list[dict]):
                              f"{r['object_id']!r} is not in {layout.OBJECTS_TABLE}")
         if r["shard"] not in shards:
             shards = {r["shard"]: np.load(ingest / layout.HAND_POINTS.format(shard=r["shard"]), mmap_mode="r")}
-        yield np.asarray(object_points[object_row[r["object_id"]]]), np.asarray(shards[r["shard"]][r["row"]])
+        try:
+            rotation = hand_model(r["hand_model"]).root_rotation(r["hand_pose_json"])
+        except ValueError as e:
+            raise ValueError(f"{ingest / layout.SAMPLES_TABLE}: row {i} ({r['sample_id']}): field 'hand_pose_json': "
+                             f"{e}") from None
+        yield (np.asarray(object_points[object_row[r["object_id"]]]), np.asarray(shards[r["shard"]][r["row"]]),
+               rotation)
 
 
-def canonicalise(object_points: np.ndarray, hand_points: np.ndarray) -> np.ndarray:
-    """(P + H, CHANNELS) float32: both clouds in the canonical frame, with the hand flag and contact."""
+def canonicalise(object_points: np.ndarray, hand_points: np.ndarray, hand_rotation: np.ndarray) -> np.ndarray:
+    """(P + H, CHANNELS) float32: both clouds in the canonical frame, with the hand flag, contact and the
+    position in the hand frame (hand_rotation (3, 3): the hand's axes in the object frame)."""
     from scipy.spatial import cKDTree
 
     centre = (object_points.min(0) + object_points.max(0)) / 2
     radius = max(float(np.linalg.norm(object_points - centre, axis=1).max()), 1e-6)
-    xyz = np.concatenate([object_points, hand_points]) - centre
+    points = np.concatenate([object_points, hand_points])
     flag = np.concatenate([np.full(len(object_points), OBJECT), np.full(len(hand_points), HAND)])
     gap = np.concatenate([cKDTree(hand_points).query(object_points)[0], cKDTree(object_points).query(hand_points)[0]])
     contact = np.exp(-gap / CONTACT_SCALE_M)
-    return np.concatenate([xyz / radius, flag[:, None], contact[:, None]], axis=1).astype(np.float32)
+    in_hand = (points - hand_points.mean(0)) @ hand_rotation / HAND_SCALE_M
+    return np.concatenate([(points - centre) / radius, flag[:, None], contact[:, None], in_hand], axis=1).astype(np.float32)
 
 
 def fps(points: np.ndarray, n: int) -> np.ndarray:
@@ -131,8 +147,8 @@ def group_all(samples: Samples, ingest: Path, rows: list[dict], params, log) -> 
     samples.centres = np.zeros((n, G, 3), np.float32)
     samples.clouds = np.zeros((n, params.num_points, CHANNELS), np.float32)
     progress = log.progress(n, "clouds")
-    for i, (obj, hand) in enumerate(joint_clouds(ingest, rows)):
-        cloud = canonicalise(obj, hand)
+    for i, (obj, hand, rotation) in enumerate(joint_clouds(ingest, rows)):
+        cloud = canonicalise(obj, hand, rotation)
         samples.clouds[i], samples.neighbourhoods[i], samples.centres[i] = sample_and_group(
             cloud, params.num_points, G, k)
         progress.advance()

@@ -140,7 +140,7 @@ def write_sheet(ctx, k: int, samples, labels: Labels, new: np.ndarray) -> dict[s
     ids = [samples.ids[i] for i in picked]
     ingest = ctx.upstream["ingest"].path
     _, rows = cloud.read_samples(ingest)
-    full = [cloud.canonicalise(obj, hand) for obj, hand in cloud.joint_clouds(ingest, [rows[i] for i in picked])]
+    full = [cloud.canonicalise(*joint) for joint in cloud.joint_clouds(ingest, [rows[i] for i in picked])]
     items = sheet.make_items(ids, [samples.category[i] for i in picked], labels.label[picked],
                              labels.confidence[picked], full, p.sheet_image_px)
     html_path = ctx.out / layout.SHEET_HTML.format(round=k)
@@ -263,7 +263,9 @@ def write_outputs(ctx, samples, labels: Labels, model, probs, history, stop) -> 
     ctx.write_json(layout.CLASSIFIER_CONFIG, {
         "architecture": "PointBertClassifier", "num_classes": NUM_CLASSES, "classes": list(AFFORDANCES),
         "input": "joint hand–object cloud; origin = object bbox centre, object-frame axes (z up), lengths / object "
-                 "radius; channel 4 = 1 for hand points; FPS to num_points; groups = FPS centres + kNN",
+                 "radius; channel 3 = 1 for hand points; channel 4 = contact; channels 5-7 = the point in the "
+                 f"hand's root frame (origin at the hand points' centroid, lengths / {cloud.HAND_SCALE_M} m); "
+                 "FPS to num_points; groups = FPS centres + kNN",
         **{f.name: getattr(p, f.name) for f in dataclasses.fields(p)
            if f.name in ("num_points", "groups", "group_size", "token_hidden", "width", "depth", "heads",
                          "head_hidden", "dropout")}})

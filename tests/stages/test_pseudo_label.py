@@ -135,19 +135,50 @@ def test_verdict_folder_lists_rounds_and_refuses_other_csv_names(tmp_path):
 def test_canonical_frame_is_object_centred_and_scaled_with_hand_and_contact_channels():
     rng = np.random.default_rng(0)
     obj, hand = rng.normal(size=(100, 3)) * 0.05, rng.normal(size=(50, 3)) * 0.02 + 0.1
-    a = cloud.canonicalise(obj, hand)
-    moved = cloud.canonicalise(obj + 7, hand + 7)
-    scaled = cloud.canonicalise(obj * 3, hand * 3)
+    a = cloud.canonicalise(obj, hand, np.eye(3))
+    moved = cloud.canonicalise(obj + 7, hand + 7, np.eye(3))
+    scaled = cloud.canonicalise(obj * 3, hand * 3, np.eye(3))
     assert a.shape == (150, cloud.CHANNELS) and np.allclose(a, moved, atol=1e-5)
     assert np.allclose(a[:, :4], scaled[:, :4], atol=1e-5)          # geometry is scale-free...
     assert (scaled[:, 4] <= a[:, 4] + 1e-6).all()                   # ...contact is metric: farther apart, less
     assert np.abs(a[:100, :3]).max() <= 1 + 1e-6 and a[:100, 3].sum() == 0 and a[100:, 3].all()
 
 
+def test_hand_frame_channels_show_the_hand_shape_wherever_the_hand_is():
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(2)
+    obj, hand = rng.normal(size=(100, 3)) * 0.05, rng.normal(size=(50, 3)) * 0.03 + 0.1
+    rotation = Rotation.random(random_state=3).as_matrix()   # the hand's axes in the object frame
+    shape = (np.concatenate([obj, hand]) - hand.mean(0)) @ rotation   # both clouds in the hand's frame
+    turn = Rotation.from_euler("z", 70, degrees=True).as_matrix()
+    here = cloud.canonicalise(obj, hand, rotation)
+    moved = cloud.canonicalise(obj, (hand - 0.1) @ turn.T + 0.2, turn @ rotation)   # same hand, placed elsewhere
+    assert np.allclose(here[:, 5:], shape / cloud.HAND_SCALE_M, atol=1e-5)
+    assert np.allclose(here[100:, 5:], moved[100:, 5:], atol=1e-5) and not np.allclose(here[100:, :3], moved[100:, :3])
+
+
+def test_root_rotation_reads_each_hand_models_convention():
+    from scipy.spatial.transform import Rotation
+
+    from hoi.hands import hand_model
+
+    R = Rotation.from_euler("xyz", [10, -40, 75], degrees=True)
+    x, y, z, w = R.as_quat()
+    poses = {"shadowhand": {"root_trans": [0, 0, 0], "root_rot": R.as_matrix().reshape(-1).tolist(), "q": [0] * 24},
+             "mano": {"global_orient": R.as_rotvec().tolist(), "hand_pose": [0] * 45, "betas": [0] * 10,
+                      "transl": [0, 0, 0]},
+             "graspit16": {"root_trans": [0, 0, 0], "root_quat_wxyz": [w, x, y, z], "dofs": [0] * 16}}
+    for name, pose in poses.items():
+        assert np.allclose(hand_model(name).root_rotation(pose), R.as_matrix(), atol=1e-6), name
+    with pytest.raises(ValueError, match="field 'global_orient' has 2 values"):
+        hand_model("mano").root_rotation({**poses["mano"], "global_orient": [0, 1]})
+
+
 def test_contact_channel_marks_the_touching_points_of_both_clouds():
     obj = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
     hand = np.array([[0.1, 0.001, 0], [0.5, 0.5, 0]])     # one point 1 mm off the middle object point
-    contact = cloud.canonicalise(obj, hand)[:, 4]
+    contact = cloud.canonicalise(obj, hand, np.eye(3))[:, 4]
     assert contact[1] > 0.9 and contact[3] > 0.9                     # the touching pair
     assert (contact[[0, 2, 4]] < 1e-3).all()                         # everything ≥ 10 cm away
 

@@ -28,6 +28,10 @@ def _types(columns):
     return pa.schema([(n, kinds[k]) for n, k in columns.items()])
 
 
+def _pose(centre) -> dict:
+    return {"root_trans": centre.tolist(), "root_rot": np.eye(3).reshape(-1).tolist(), "q": [0.0] * 24}
+
+
 def make_toy_ingest(root: Path, per_instance: int = 2, seed: int = 0) -> Path:
     """Writes the artifact folder `root`; each instance gets `per_instance` samples of every class."""
     rng = np.random.default_rng(seed)
@@ -53,7 +57,7 @@ def make_toy_ingest(root: Path, per_instance: int = 2, seed: int = 0) -> Path:
                         truth.append({"sample_id": sample_id, "label": c})
                     samples.append({"sample_id": sample_id, "object_id": object_id, "category": "ball", "pool": pool,
                                     "split": split, "hand_model": "shadowhand", "label": label, "target_part": "",
-                                    "hand_pose_json": json.dumps({}), "shard": 0, "row": len(hands) - 1,
+                                    "hand_pose_json": json.dumps(_pose(centre)), "shard": 0, "row": len(hands) - 1,
                                     "sim_displacement_cm": 0.0, "penetration_volume_cm3": 0.0, "contact": True,
                                     "held_6dir": True})
     np.save(root / layout.OBJECT_POINTS, np.stack(points).astype(np.float32))
