@@ -77,7 +77,8 @@ class PointBertClassifier(nn.Module):
                    params.head_hidden, params.dropout)
 
     def forward(self, neighbourhoods: torch.Tensor, centres: torch.Tensor) -> torch.Tensor:
-        """neighbourhoods (B, G, k, 5: xyz, hand flag, contact), centres (B, G, 3) → logits (B, classes)."""
+        """neighbourhoods (B, G, k, CHANNELS: xyz, hand flag, contact, xyz in the hand frame), centres (B, G, 3)
+        → logits (B, classes)."""
         B = centres.shape[0]
         x = torch.cat([self.cls_token.expand(B, -1, -1), self.tokens(neighbourhoods)], dim=1)  # (B, 1+G, D)
         pos = torch.cat([self.cls_pos.expand(B, -1, -1), self.pos(centres)], dim=1)           # (B, 1+G, D)
