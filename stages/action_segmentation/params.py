@@ -13,6 +13,10 @@ class ActionSegmentationParams:
     """Pixels above this are its sure foreground (§6.1)."""
     grabcut_iterations: int = 5
     """GrabCut iterations (the paper does not say; OpenCV's examples use 5)."""
+    grabcut_size: int = 112
+    """Side of the image GrabCut runs on (masks are scaled back to the image): the saliency is
+    64 px, and at 112 px GrabCut is 4× faster than at 224 px for the same IoU (150 default-profile
+    images: 0.458 vs 0.454)."""
     images_per_shard: int = 32
     """Images segmented per shard (the unit of resumable work)."""
     stimuli: int = 65
@@ -27,5 +31,7 @@ class ActionSegmentationParams:
     def __post_init__(self):
         if not 0 <= self.candidate <= self.sure <= 1:
             raise ValueError(f"need 0 ≤ candidate ≤ sure ≤ 1, got candidate={self.candidate}, sure={self.sure}")
+        if self.grabcut_size < 16:
+            raise ValueError(f"grabcut_size must be ≥ 16, got {self.grabcut_size}")
         if self.blur < 1 or self.grabcut_iterations < 1:
             raise ValueError(f"blur and grabcut_iterations must be ≥ 1, got {self.blur}, {self.grabcut_iterations}")

@@ -58,11 +58,26 @@ def grabcut(rgb: np.ndarray, fg: np.ndarray, score: np.ndarray, candidate: float
 
 
 def segment(rgb, saliency, p) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Masks (4, S, S) bool, the normalised maps (4, S, S) and the foreground (S, S) of one image."""
+    """Masks (4, S, S) bool, the normalised maps (4, S, S) and the foreground (S, S) of one image.
+    GrabCut runs on the image scaled to p.grabcut_size (if smaller); its masks are scaled back and
+    kept on the object."""
+    import cv2
+
     fg = foreground_mask(rgb)
     maps = action_maps(saliency, fg, p.blur)
-    masks = np.stack([grabcut(rgb, fg, m, p.candidate, p.sure, p.grabcut_iterations) for m in maps])
-    return masks, maps, fg
+    size, side = fg.shape[0], min(p.grabcut_size, fg.shape[0])
+    small_rgb = _resized(rgb, side, cv2.INTER_AREA)
+    small_fg = _resized(fg.astype(np.uint8), side, cv2.INTER_NEAREST) > 0
+    masks = [grabcut(small_rgb, small_fg, _resized(m.astype(np.float32), side, cv2.INTER_AREA), p.candidate, p.sure,
+                     p.grabcut_iterations) for m in maps]
+    masks = np.stack([_resized(m.astype(np.uint8), size, cv2.INTER_NEAREST) > 0 for m in masks])
+    return masks & fg, maps, fg
+
+
+def _resized(image: np.ndarray, side: int, interpolation: int) -> np.ndarray:
+    import cv2
+
+    return cv2.resize(image, (side, side), interpolation=interpolation)
 
 
 def map_auc(score: np.ndarray, truth: np.ndarray, fg: np.ndarray) -> float:

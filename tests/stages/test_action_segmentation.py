@@ -40,6 +40,16 @@ def test_saliency_on_one_part_segments_that_part_for_its_action_and_not_for_the_
     assert segment.iou(masks[1], masks[2]) < 0.1
 
 
+def test_grabcut_on_a_smaller_image_gives_full_size_masks_on_the_object():
+    rgb, left = two_part_object(size=192)
+    saliency = np.full((4, 48, 48), 0.1, np.float32)
+    saliency[1, 12:36, 12:24] = 5.0
+    full, _, fg = segment.segment(rgb, saliency, ActionSegmentationParams(grabcut_size=192))
+    small, _, _ = segment.segment(rgb, saliency, ActionSegmentationParams(grabcut_size=64))
+    assert small.shape == full.shape == (4, 192, 192) and not (small & ~fg).any()
+    assert segment.iou(small[1], left) > 0.8 and segment.iou(small[1], full[1]) > 0.9
+
+
 def test_an_action_with_weaker_gradients_overall_still_gets_the_part_it_looks_at():
     rgb, left = two_part_object()
     saliency = np.full((4, 48, 48), 0.1, np.float32)
