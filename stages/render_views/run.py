@@ -73,7 +73,7 @@ def render_object(ingest_path, obj: dict, p, rng: np.random.Generator):
     for v in range(p.views_per_object):
         yaw = (offset + 360.0 * v / p.views_per_object + rng.uniform(-20, 20)) % 360
         pitch = rng.uniform(*p.pitch_range_deg)
-        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill)
+        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill, dropped_part(point_part, len(names), p, rng))
         views.append({"image_id": layout.image_id(obj["object_id"], v), "object_id": obj["object_id"],
                       "category": obj["category"], "view": v, "yaw_deg": yaw, "pitch_deg": pitch,
                       **size_information(mask, scale), "extent_m": float(np.max(mesh.extents))})
@@ -81,6 +81,15 @@ def render_object(ingest_path, obj: dict, p, rng: np.random.Generator):
         masks.append(mask)
     scene.close()
     return views, parts, np.stack(images), np.stack(masks)
+
+
+def dropped_part(point_part: np.ndarray, n_parts: int, p, rng) -> tuple[int, ...]:
+    """The part a view leaves out, with chance p.part_dropout: any but the largest (by surface points).
+    No random draw when part_dropout is 0, so the default world's views stay as they were."""
+    if not p.part_dropout or n_parts < 2 or rng.uniform() >= p.part_dropout:
+        return ()
+    largest = int(np.bincount(point_part, minlength=n_parts).argmax())
+    return (int(rng.choice([q for q in range(n_parts) if q != largest])),)
 
 
 def face_parts(mesh, obj: dict, points: np.ndarray, point_part: np.ndarray) -> np.ndarray:

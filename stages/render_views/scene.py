@@ -21,6 +21,9 @@ def part_colours(n_parts: int, rng: np.random.Generator, change: float) -> np.nd
     return np.asarray(colours)
 
 
+OUT_OF_PICTURE_M = 1e3  # a hidden part's body is moved this far up: beyond the camera's far plane (10 m)
+
+
 class PartsScene:
     def __init__(self, mesh, face_part: np.ndarray, colours: np.ndarray):
         self.client = p.connect(p.DIRECT)
@@ -44,8 +47,12 @@ class PartsScene:
         """Camera distance at which the bounding sphere spans `fill` of the image height."""
         return self.radius / (fill * np.tan(np.radians(fov_deg) / 2))
 
-    def render(self, yaw_deg: float, pitch_deg: float, size: int, fov_deg: float, fill: float):
-        """RGB (size, size, 3) uint8 on white, and (size, size) int16 part index (-1 background)."""
+    def render(self, yaw_deg: float, pitch_deg: float, size: int, fov_deg: float, fill: float, hidden=()):
+        """RGB (size, size, 3) uint8 on white, and (size, size) int16 part index (-1 background); the
+        parts in `hidden` are moved out of the picture (the framing stays that of the whole object)."""
+        for body, part in self.body_part.items():
+            p.resetBasePositionAndOrientation(body, [0, 0, OUT_OF_PICTURE_M if part in hidden else 0], [0, 0, 0, 1],
+                                              physicsClientId=self.client)
         view = p.computeViewMatrixFromYawPitchRoll(self.centre.tolist(), self.distance(fov_deg, fill), yaw_deg,
                                                    pitch_deg, 0, 2, physicsClientId=self.client)
         projection = p.computeProjectionMatrixFOV(fov_deg, 1.0, 0.01, 10.0, physicsClientId=self.client)

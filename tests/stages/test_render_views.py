@@ -7,7 +7,7 @@ import pytest
 from schemas.taxonomy import HANDLE_GRASP, PRESS
 from stages.render_views.hand_actions import degrees
 from stages.render_views.params import RenderViewsParams
-from stages.render_views.run import render_object
+from stages.render_views.run import dropped_part, render_object
 
 
 def features(thickness, length, width, flat):
@@ -75,3 +75,36 @@ def test_size_information_does_not_depend_on_the_zoom(mug_ingest):
     assert sizes[0]["size_long_px"] == pytest.approx(sizes[1]["size_long_px"], rel=0.1)
     # a mug ~10 cm tall on a 2 m / 224 px reference is ~11 px long
     assert 5 < sizes[1]["size_long_px"] < 25
+
+
+def test_a_hidden_part_leaves_the_picture_and_the_rest_stays_where_it_was(mug_ingest):
+    from stages.render_views.scene import PartsScene, part_colours
+
+    _, _, inst = mug_ingest
+    scene = PartsScene(inst.mesh, np.asarray(inst.face_part), part_colours(len(inst.parts), np.random.default_rng(0), 1.0))
+    handle = inst.part_index("handle")
+    _, whole = scene.render(90.0, -20.0, 96, 40.0, 0.95)
+    rgb, without = scene.render(90.0, -20.0, 96, 40.0, 0.95, hidden=(handle,))
+    _, again = scene.render(90.0, -20.0, 96, 40.0, 0.95)
+    scene.close()
+    assert (whole == handle).any() and not (without == handle).any()
+    assert np.all(rgb[without < 0] == 255)
+    kept = (whole >= 0) & (whole != handle)
+    assert np.mean(without[kept] == whole[kept]) > 0.95          # only what the handle hid is new
+    assert np.array_equal(again, whole)                           # the part comes back for the next view
+
+
+def test_part_dropout_leaves_out_one_part_but_never_the_largest():
+    point_part = np.array([0] * 10 + [1] * 3 + [2] * 2)
+    rng = np.random.default_rng(0)
+    drawn = [dropped_part(point_part, 3, RenderViewsParams(part_dropout=1.0), rng) for _ in range(200)]
+    assert all(len(d) == 1 for d in drawn) and {d[0] for d in drawn} == {1, 2}
+    half = [dropped_part(point_part, 3, RenderViewsParams(part_dropout=0.5), rng) for _ in range(400)]
+    assert 150 < sum(map(len, half)) < 250
+
+
+def test_no_part_dropout_draws_nothing_so_the_default_world_is_unchanged():
+    rng = np.random.default_rng(0)
+    state = rng.bit_generator.state
+    assert dropped_part(np.array([0, 0, 1]), 2, RenderViewsParams(), rng) == ()
+    assert rng.bit_generator.state == state
