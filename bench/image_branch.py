@@ -1,5 +1,6 @@
 """Image branch kernels, one thread: render a 224 px view, a training step and guided-backprop saliency
-of the default network at 64 px, and §6.1's post-processing (box blur + 4 GrabCuts) at 224 px."""
+of the default network at 64 px, and §6.1's post-processing of a 224 px image (box blur, 4 GrabCuts at
+the default grabcut_size, and at the full 224 px for comparison)."""
 from __future__ import annotations
 
 import time
@@ -55,4 +56,6 @@ def run() -> dict:
     coarse = np.random.default_rng(0).random((4, 4, 4)).astype(np.float32)
     sal = np.stack([cv2.resize(c, (p.train_size, p.train_size)) for c in coarse])
     out["segment_image_4_actions_ms"] = 1000 * _timed(lambda: segment.segment(rgb, sal, ActionSegmentationParams()), 3)
+    full = ActionSegmentationParams(grabcut_size=224)
+    out["segment_image_4_actions_ms_grabcut_224px"] = 1000 * _timed(lambda: segment.segment(rgb, sal, full), 3)
     return out
