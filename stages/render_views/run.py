@@ -70,10 +70,11 @@ def render_object(ingest_path, obj: dict, p, rng: np.random.Generator):
     scale = (layout.SIZE_REFERENCE_PX / layout.SIZE_REFERENCE_M) / scene.pixels_per_metre(p.size, p.fov_deg, p.fill)
     views, images, masks = [], [], []
     offset = rng.uniform(0, 360)
+    droppable = droppable_parts(point_part, len(names))
     for v in range(p.views_per_object):
         yaw = (offset + 360.0 * v / p.views_per_object + rng.uniform(-20, 20)) % 360
         pitch = rng.uniform(*p.pitch_range_deg)
-        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill, dropped_part(point_part, len(names), p, rng))
+        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill, dropped_part(droppable, p, rng))
         views.append({"image_id": layout.image_id(obj["object_id"], v), "object_id": obj["object_id"],
                       "category": obj["category"], "view": v, "yaw_deg": yaw, "pitch_deg": pitch,
                       **size_information(mask, scale), "extent_m": float(np.max(mesh.extents))})
@@ -83,13 +84,18 @@ def render_object(ingest_path, obj: dict, p, rng: np.random.Generator):
     return views, parts, np.stack(images), np.stack(masks)
 
 
-def dropped_part(point_part: np.ndarray, n_parts: int, p, rng) -> tuple[int, ...]:
-    """The part a view leaves out, with chance p.part_dropout: any but the largest (by surface points).
-    No random draw when part_dropout is 0, so the default world's views stay as they were."""
-    if not p.part_dropout or n_parts < 2 or rng.uniform() >= p.part_dropout:
-        return ()
+def droppable_parts(point_part: np.ndarray, n_parts: int) -> list[int]:
+    """The parts a view may leave out: all but the largest (by surface points)."""
     largest = int(np.bincount(point_part, minlength=n_parts).argmax())
-    return (int(rng.choice([q for q in range(n_parts) if q != largest])),)
+    return [q for q in range(n_parts) if q != largest]
+
+
+def dropped_part(droppable: list[int], p, rng) -> tuple[int, ...]:
+    """The part a view leaves out, with chance p.part_dropout. No random draw when part_dropout is 0,
+    so the default world's views stay as they were."""
+    if not p.part_dropout or not droppable or rng.uniform() >= p.part_dropout:
+        return ()
+    return (int(rng.choice(droppable)),)
 
 
 def face_parts(mesh, obj: dict, points: np.ndarray, point_part: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from schemas.taxonomy import HANDLE_GRASP, PRESS
 from stages.render_views.hand_actions import degrees
 from stages.render_views.params import RenderViewsParams
-from stages.render_views.run import dropped_part, render_object
+from stages.render_views.run import droppable_parts, dropped_part, render_object
 
 
 def features(thickness, length, width, flat):
@@ -95,16 +95,17 @@ def test_a_hidden_part_leaves_the_picture_and_the_rest_stays_where_it_was(mug_in
 
 
 def test_part_dropout_leaves_out_one_part_but_never_the_largest():
-    point_part = np.array([0] * 10 + [1] * 3 + [2] * 2)
+    droppable = droppable_parts(np.array([0] * 10 + [1] * 3 + [2] * 2), 3)
+    assert droppable == [1, 2]
     rng = np.random.default_rng(0)
-    drawn = [dropped_part(point_part, 3, RenderViewsParams(part_dropout=1.0), rng) for _ in range(200)]
+    drawn = [dropped_part(droppable, RenderViewsParams(part_dropout=1.0), rng) for _ in range(200)]
     assert all(len(d) == 1 for d in drawn) and {d[0] for d in drawn} == {1, 2}
-    half = [dropped_part(point_part, 3, RenderViewsParams(part_dropout=0.5), rng) for _ in range(400)]
+    half = [dropped_part(droppable, RenderViewsParams(part_dropout=0.5), rng) for _ in range(400)]
     assert 150 < sum(map(len, half)) < 250
 
 
 def test_no_part_dropout_draws_nothing_so_the_default_world_is_unchanged():
     rng = np.random.default_rng(0)
     state = rng.bit_generator.state
-    assert dropped_part(np.array([0, 0, 1]), 2, RenderViewsParams(), rng) == ()
+    assert dropped_part([1], RenderViewsParams(), rng) == ()
     assert rng.bit_generator.state == state
