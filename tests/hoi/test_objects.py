@@ -321,8 +321,11 @@ def test_sdf_grid_nodes_are_exact_within_a_centimetre_of_the_surface_and_signed_
     nodes = (sdf.lo + idx * sdf.pitch).astype(np.float32)
     stored = sdf.values[0, 0].numpy()[idx[:, 2], idx[:, 1], idx[:, 0]]
     exact = sdf.signed_distance(nodes)
+    # The reference sign far from the surface is a 3-ray vote: the single ray behind open3d's signed
+    # distance can graze an edge and flip it (1 node in 25,000 here on one CPU model, none on another).
+    reference = np.where(sdf.contains(nodes), -1.0, 1.0) * np.abs(exact)
     near = np.abs(exact) < 0.01
     assert near.sum() > 1000 and (~near).sum() > 1000
     np.testing.assert_allclose(stored[near], exact[near], atol=1e-6)
-    assert np.array_equal(stored[~near] < 0, exact[~near] < 0)
-    assert np.abs(stored[~near] - exact[~near]).max() < sdf.COARSEN * sdf.pitch * np.sqrt(3) / 2
+    assert np.array_equal(stored[~near] < 0, reference[~near] < 0)
+    assert np.abs(stored[~near] - reference[~near]).max() < sdf.COARSEN * sdf.pitch * np.sqrt(3) / 2
