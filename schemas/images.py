@@ -116,6 +116,8 @@ SEGMENTATION_PREVIEW = "previews/grid.png"
 IOU_COLUMNS = {"image_id": "string", "action": "string", "iou": "float32",
                "true_pixels": "int32", "mask_pixels": "int32",
                "whole_object_iou": "float32",   # the IoU of the object's whole foreground mask: the no-localisation baseline
+               "candidate_iou": "float32",      # the IoU of the map's candidate region (> candidate) alone, before GrabCut
+               "mask_object_share": "float32",  # the share of the object's foreground the mask covers
                "map_auc": "float32"}   # how well the normalised map ranks the true pixels above the rest of the object; NaN if one side is empty
 STIMULUS_COLUMNS = {
     "stimulus_id": "string", "image_id": "string",

@@ -31,7 +31,8 @@ def run(ctx):
     ctx.metrics.update(sheet.score_verdicts(ctx, stimuli))
     sheet.write_preview(ctx, views, preds, masks, size)
     ctx.log(f"mean IoU {ctx.metrics['iou_mean']:.3f} over {len(ious)} (image, action) pairs (whole-object mask "
-            f"{ctx.metrics['iou_whole_object_mean']:.3f}, map AUC {ctx.metrics['map_auc_mean']:.3f}); "
+            f"{ctx.metrics['iou_whole_object_mean']:.3f}, map AUC {ctx.metrics['map_auc_mean']:.3f}, candidate region "
+            f"{ctx.metrics['iou_candidate_mean']:.3f}, masks cover {ctx.metrics['mask_object_share_mean']:.0%} of the object); "
             f"sheet with {len(stimuli)} stimuli")
 
 
@@ -56,6 +57,8 @@ def segment_images(shard) -> dict:
                 ious.append({"image_id": view["image_id"], "action": action, "iou": segment.iou(masks[a], truth[a]),
                              "true_pixels": int(truth[a].sum()), "mask_pixels": int(masks[a].sum()),
                              "whole_object_iou": segment.iou(fg, truth[a]),
+                             "candidate_iou": segment.iou(fg & (maps[a] > shard.params.candidate), truth[a]),
+                             "mask_object_share": float(masks[a].sum() / max(fg.sum(), 1)),
                              "map_auc": segment.map_auc(maps[a], truth[a], fg)})
         packed.append(np.packbits(masks, axis=-1))
     return {"masks": np.stack(packed), "iou": ious}
@@ -79,11 +82,17 @@ def write_masks(ctx, masks, ious) -> None:
     pq.write_table(pa.Table.from_pylist(ious, schema=schema), ctx.out / layout.IOU_TABLE)
 
 
+# metric name -> column of the IoU table, averaged per action and overall
+DIAGNOSTICS = {"map_auc": "map_auc", "iou_candidate": "candidate_iou", "mask_object_share": "mask_object_share"}
+
+
 def iou_metrics(ious, preds) -> dict:
     """Mean IoU per action and overall over (image, action) pairs with a non-empty true mask, and for
     each image's top predicted action alone (the mask the paper's sheet shows); the whole-object mask's
-    IoU beside it (what a map that localises nothing earns), and the normalised maps' AUC at telling
-    the true parts from the rest of the object (0.5: no localisation)."""
+    IoU beside it (what a map that localises nothing earns), the normalised maps' AUC at telling the
+    true parts from the rest of the object (0.5: no localisation), the IoU of the candidate region
+    alone (the map above `candidate`, before GrabCut) and the share of the object a mask covers (near
+    1 for every action when GrabCut grows the seeds into the whole object)."""
     m = {"iou_pairs": len(ious)}
     by_pair = {(r["image_id"], r["action"]): r["iou"] for r in ious}
     top = [by_pair.get((q["image_id"], max(layout.HAND_ACTIONS, key=lambda a: q[a]))) for q in preds]
@@ -93,7 +102,8 @@ def iou_metrics(ious, preds) -> dict:
     values = [r["iou"] for r in ious]
     m["iou_mean"] = float(np.mean(values)) if values else 0.0
     m["iou_whole_object_mean"] = float(np.mean([r["whole_object_iou"] for r in ious])) if ious else 0.0
-    m["map_auc_mean"] = _nanmean([r["map_auc"] for r in ious])
+    for key, column in DIAGNOSTICS.items():
+        m[f"{key}_mean"] = _nanmean([r[column] for r in ious])
     for a in layout.HAND_ACTIONS:
         v = [r["iou"] for r in ious if r["action"] == a]
         m[f"iou_{a}"] = float(np.mean(v)) if v else 0.0
@@ -101,7 +111,8 @@ def iou_metrics(ious, preds) -> dict:
         m[f"empty_masks_{a}"] = sum(r["mask_pixels"] == 0 for r in ious if r["action"] == a)
         whole = [r["whole_object_iou"] for r in ious if r["action"] == a]
         m[f"iou_whole_object_{a}"] = float(np.mean(whole)) if whole else 0.0
-        m[f"map_auc_{a}"] = _nanmean([r["map_auc"] for r in ious if r["action"] == a])
+        for key, column in DIAGNOSTICS.items():
+            m[f"{key}_{a}"] = _nanmean([r[column] for r in ious if r["action"] == a])
     return m
 
 

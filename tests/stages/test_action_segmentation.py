@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from schemas import images as layout
-from stages.action_segmentation import segment, sheet
+from stages.action_segmentation import run, segment, sheet
 from stages.action_segmentation.params import ActionSegmentationParams
 
 
@@ -59,6 +59,19 @@ def test_an_action_with_weaker_gradients_overall_still_gets_the_part_it_looks_at
     masks, _, _ = segment.segment(rgb, saliency, ActionSegmentationParams())
     assert segment.iou(masks[2], ~left & segment.foreground_mask(rgb)) > 0.8
     assert segment.iou(masks[1], left) > 0.8
+
+
+def test_iou_metrics_report_the_candidate_region_and_how_much_of_the_object_a_mask_covers():
+    def pair(action, iou, candidate, share, auc):
+        return {"image_id": "mug-t000-v0", "action": action, "iou": iou, "true_pixels": 10, "mask_pixels": 90,
+                "whole_object_iou": 0.1, "candidate_iou": candidate, "mask_object_share": share, "map_auc": auc}
+    ious = [pair("pinch", 0.2, 0.5, 0.9, 0.7), pair("palm", 0.6, 0.3, 0.5, float("nan"))]
+    preds = [{"image_id": "mug-t000-v0", "pinch": 10.0, "clench": 0.0, "poke": 0.0, "palm": 50.0}]
+    m = run.iou_metrics(ious, preds)
+    assert m["mask_object_share_pinch"] == 0.9 and m["mask_object_share_mean"] == pytest.approx(0.7)
+    assert m["iou_candidate_palm"] == 0.3 and m["iou_candidate_mean"] == pytest.approx(0.4)
+    assert m["map_auc_mean"] == 0.7                  # a NaN AUC (one side of the object empty) is left out
+    assert m["iou_top_action_mean"] == 0.6           # palm is the image's top predicted action
 
 
 def test_map_auc_is_a_half_for_a_flat_map_and_ranks_ties_half():
