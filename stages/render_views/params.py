@@ -17,8 +17,8 @@ class RenderViewsParams:
     fill: float = 0.95
     """The object's bounding sphere spans this share of the image height."""
     part_dropout: float = 0.0
-    """Chance that a view leaves out one of the object's parts other than its largest (a bottle
-    photographed without its cap, a pot without its lid); the crowd then rates what the image shows.
+    """Chance that a view leaves out each of the object's parts other than its largest, independently
+    (a bottle photographed without its cap, a pot without its lid); the crowd then rates what the image shows.
     0 in the default world; see the README on what it does to action_segmentation."""
     part_colour_change: float = 0.5
     """Chance that a part gets its own colour instead of a shade of the object's (caps, handles)."""

@@ -74,7 +74,7 @@ def render_object(ingest_path, obj: dict, p, rng: np.random.Generator):
     for v in range(p.views_per_object):
         yaw = (offset + 360.0 * v / p.views_per_object + rng.uniform(-20, 20)) % 360
         pitch = rng.uniform(*p.pitch_range_deg)
-        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill, dropped_part(droppable, p, rng))
+        rgb, mask = scene.render(yaw, pitch, p.size, p.fov_deg, p.fill, dropped_parts(droppable, p, rng))
         views.append({"image_id": layout.image_id(obj["object_id"], v), "object_id": obj["object_id"],
                       "category": obj["category"], "view": v, "yaw_deg": yaw, "pitch_deg": pitch,
                       **size_information(mask, scale), "extent_m": float(np.max(mesh.extents))})
@@ -90,12 +90,12 @@ def droppable_parts(point_part: np.ndarray, n_parts: int) -> list[int]:
     return [q for q in range(n_parts) if q != largest]
 
 
-def dropped_part(droppable: list[int], p, rng) -> tuple[int, ...]:
-    """The part a view leaves out, with chance p.part_dropout. No random draw when part_dropout is 0,
-    so the default world's views stay as they were."""
-    if not p.part_dropout or not droppable or rng.uniform() >= p.part_dropout:
+def dropped_parts(droppable: list[int], p, rng) -> tuple[int, ...]:
+    """The parts a view leaves out: each droppable part independently, with chance p.part_dropout.
+    No random draw when part_dropout is 0, so the default world's views stay as they were."""
+    if not p.part_dropout or not droppable:
         return ()
-    return (int(rng.choice(droppable)),)
+    return tuple(q for q in droppable if rng.uniform() < p.part_dropout)
 
 
 def face_parts(mesh, obj: dict, points: np.ndarray, point_part: np.ndarray) -> np.ndarray:

@@ -7,7 +7,7 @@ import pytest
 from schemas.taxonomy import HANDLE_GRASP, PRESS
 from stages.render_views.hand_actions import degrees
 from stages.render_views.params import RenderViewsParams
-from stages.render_views.run import droppable_parts, dropped_part, render_object
+from stages.render_views.run import droppable_parts, dropped_parts, render_object
 
 
 def features(thickness, length, width, flat):
@@ -94,18 +94,20 @@ def test_a_hidden_part_leaves_the_picture_and_the_rest_stays_where_it_was(mug_in
     assert np.array_equal(again, whole)                           # the part comes back for the next view
 
 
-def test_part_dropout_leaves_out_one_part_but_never_the_largest():
-    droppable = droppable_parts(np.array([0] * 10 + [1] * 3 + [2] * 2), 3)
-    assert droppable == [1, 2]
+def test_part_dropout_leaves_out_each_part_independently_but_never_the_largest():
+    droppable = droppable_parts(np.array([0] * 10 + [1] * 3 + [2] * 2 + [3] * 2), 4)
+    assert droppable == [1, 2, 3]
     rng = np.random.default_rng(0)
-    drawn = [dropped_part(droppable, RenderViewsParams(part_dropout=1.0), rng) for _ in range(200)]
-    assert all(len(d) == 1 for d in drawn) and {d[0] for d in drawn} == {1, 2}
-    half = [dropped_part(droppable, RenderViewsParams(part_dropout=0.5), rng) for _ in range(400)]
-    assert 150 < sum(map(len, half)) < 250
+    assert all(dropped_parts(droppable, RenderViewsParams(part_dropout=1.0), rng) == (1, 2, 3) for _ in range(20))
+    half = [dropped_parts(droppable, RenderViewsParams(part_dropout=0.5), rng) for _ in range(400)]
+    per_part = [sum(q in d for d in half) for q in droppable]
+    assert all(150 < n < 250 for n in per_part)                   # each part about half the time
+    sizes = np.bincount([len(d) for d in half], minlength=4)
+    assert sizes[0] > 20 and sizes[3] > 20                        # none and all happen: draws are independent
 
 
 def test_no_part_dropout_draws_nothing_so_the_default_world_is_unchanged():
     rng = np.random.default_rng(0)
     state = rng.bit_generator.state
-    assert dropped_part([1], RenderViewsParams(), rng) == ()
+    assert dropped_parts([1], RenderViewsParams(), rng) == ()
     assert rng.bit_generator.state == state
