@@ -2,6 +2,7 @@
 PROFILE ?= default
 SOURCE ?=
 ARGS ?=
+STAGE ?=
 PYTHON ?= python3.11
 VENV := .venv
 GRASPLINE := $(VENV)/bin/graspline
@@ -12,7 +13,7 @@ SYSTEM_LIBS := libusb-1.0.so.0:libusb-1.0-0
 STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance
 RUN = $(GRASPLINE) run --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
-.PHONY: setup system all test bench status gc lock verify dag $(STAGES) review-simulate
+.PHONY: setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate
 
 setup: $(STAMP)
 
@@ -35,22 +36,21 @@ system:
 	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
 	  else echo "the validation-sheet browser test needs chromium (skipped without it) -- run: sudo apt-get install -y chromium"; fi; }
 
-# After ingest the DAG has two independent branches. The grasp branch trains with one torch thread
-# (a fixed thread count keeps its numbers reproducible), so the image branch runs beside it on the
-# other core, niced so that it never slows the longer grasp branch. Same keys, same bytes as a
-# sequential `graspline run`; the last run checks that everything is up to date.
+# The scheduler runs every stage whose upstream is built, side by side within the machine's cores
+# (`--jobs`), longest remaining path first; same keys and bytes as one stage at a time.
 all: setup
-	$(RUN) ingest
-	nice -n 10 $(RUN) action_segmentation & image=$$!; \
-	$(RUN) point_affordance; grasp=$$?; wait $$image; image=$$?; \
-	test $$grasp -eq 0 -a $$image -eq 0
 	$(RUN)
 
 $(STAGES): setup
 	$(RUN) $(subst -,_,$@)
 
 test: setup
+	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -q $(ARGS)
+
+# A stage over seeds and param values: make sweep STAGE=pseudo_label ARGS="--seeds 0,1,2 --metrics test_accuracy"
+sweep: setup
+	$(GRASPLINE) sweep $(STAGE) --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
 bench: setup
 	$(VENV)/bin/python -m bench $(ARGS)

@@ -1,8 +1,8 @@
 """Run the benchmarks named on the command line (default: all) and write their JSON results."""
 import importlib
 import json
-import platform
 import os
+import platform
 import sys
 import time
 from pathlib import Path
@@ -19,7 +19,8 @@ def main(names: list[str]) -> int:
             return 2
         print(f"bench {name} ...", flush=True)
         result = importlib.import_module(f"bench.{name}").run()
-        result["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()}
+        result["machine"] = {"platform": platform.platform(), "cpus": os.cpu_count(),
+                             "python": platform.python_version()}
         result["date"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         path = RESULTS / f"{name}.json"
         path.write_text(json.dumps(result, indent=1, sort_keys=True) + "\n")

@@ -1,4 +1,5 @@
-"""Engine overhead: a no-op run of the 10-stage test chain, and the cost of one shard."""
+"""Engine overhead: a no-op run of the 10-stage test chain and of the real default DAG (when the store
+holds it built), and the cost of one shard."""
 from __future__ import annotations
 
 import os
@@ -39,12 +40,32 @@ def run() -> dict:
             in_process_s.append(time.perf_counter() - t0)
         shards = _shard_overhead(Path(tmp))
     return {
+        **_default_dag_noop(),
         "noop_10_stage_run_cli_s": statistics.median(cli_s),
         "python_interpreter_start_s": statistics.median(interpreter_s),
         "noop_10_stage_run_beyond_interpreter_s": statistics.median(cli_s) - statistics.median(interpreter_s),
         "noop_10_stage_run_in_process_s": statistics.median(in_process_s),
         **shards,
     }
+
+
+def _default_dag_noop(runs: int = 11) -> dict:
+    """A no-op `graspline run` of the whole default DAG, whole process, median of `runs` (the default
+    profile's store: $GRASPLINE_STORE or ./artifacts; skipped unless every stage there is up to date)."""
+    env = {k: v for k, v in os.environ.items() if k != "GRASPLINE_STAGES"}
+    store = env.get("GRASPLINE_STORE") or str(REPO / "artifacts")
+    status = subprocess.run([sys.executable, "-m", "pipeline.cli", "status", "--profile", "default", "--store", store],
+                            env=env, cwd=REPO, capture_output=True, text=True)
+    lines = status.stdout.splitlines()
+    if status.returncode or not lines or not all(": up to date" in line for line in lines):
+        return {"noop_default_dag_note": "the default DAG is not built in the store: not measured"}
+    args = ["run", "--profile", "default", "--store", store]
+    _cli(args, env)  # warm the file system cache
+    times = sorted(_cli(args, env) for _ in range(runs))
+    bare = statistics.median(_cli_bare(env) for _ in range(runs))
+    return {"noop_default_dag_cli_s": statistics.median(times), "noop_default_dag_cli_min_s": times[0],
+            "noop_default_dag_cli_max_s": times[-1], "noop_default_dag_runs": runs,
+            "noop_default_dag_python_start_s": bare}
 
 
 def _cli_bare(env):

@@ -30,7 +30,8 @@ def run() -> dict:
     torch.set_num_threads(1)
     out = {}
     inst = generate("mug", np.random.default_rng(0))
-    scene = PartsScene(inst.mesh, np.asarray(inst.face_part), part_colours(len(inst.parts), np.random.default_rng(0), 0.5))
+    colours = part_colours(len(inst.parts), np.random.default_rng(0), 0.5)
+    scene = PartsScene(inst.mesh, np.asarray(inst.face_part), colours)
     rgb, _ = scene.render(30.0, -25.0, 224, 40.0, 0.95)
     out["render_224px_ms"] = 1000 * _timed(lambda: scene.render(30.0, -25.0, 224, 40.0, 0.95), 10)
     scene.close()

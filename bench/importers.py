@@ -22,9 +22,11 @@ def _write(fmt: str, root: Path, n: int) -> Path:
         cats = ("mug", "bottle", "knife", "pot")
         return fixtures.write_affordpose(root, [(cats[i % 4], f"{9000 + i}", "Wrap-grasp", 1) for i in range(n)])
     if fmt == "oakink":
-        return fixtures.write_oakink(root, [("mug", f"C9{i // 4:04d}", f"{i % 4 + 1:010d}", "0001", None) for i in range(n)])
+        return fixtures.write_oakink(root, [("mug", f"C9{i // 4:04d}", f"{i % 4 + 1:010d}", "0001", None)
+                                            for i in range(n)])
     if fmt == "grab":
-        return fixtures.write_grab(root, [(f"s{i % 10 + 1}", ("mug", "apple", "cup")[i % 3], "lift", 1) for i in range(n)])
+        return fixtures.write_grab(root, [(f"s{i % 10 + 1}", ("mug", "apple", "cup")[i % 3], "lift", 1)
+                                          for i in range(n)])
     return fixtures.write_ho3d(root, [("train", f"SEQ{i // 10}", f"{i % 10:04d}", "025_mug") for i in range(n)])
 
 
@@ -51,7 +53,8 @@ def run() -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         os.environ["GRASPLINE_MANO_MODEL"] = str(fixtures.write_mano(tmp / "MANO_RIGHT.pkl"))
-        fixtures.run_ingest(tmp / "warm", f"ho3d:{_write('ho3d', tmp / 'warm-data', 2)}", ho3d_frame_stride=1)  # imports
+        # a first, untimed ingest pays the imports
+        fixtures.run_ingest(tmp / "warm", f"ho3d:{_write('ho3d', tmp / 'warm-data', 2)}", ho3d_frame_stride=1)
         for fmt, n in SIZES.items():
             root = _write(fmt, tmp / fmt, n)
             t0 = time.perf_counter()

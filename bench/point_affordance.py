@@ -28,7 +28,8 @@ def run() -> dict:
     points = 2048
     n_objects = max(1, p.batch_size // p.per_object)
     objects = spheres(n_objects, points, p.groups, p.group_size, data)
-    emb = encode([f"Press the part number {i} of the ball." for i in range(p.batch_size)], "hashing", 32, 64, Logger("bench"))
+    texts = [f"Press the part number {i} of the ball." for i in range(p.batch_size)]
+    emb = encode(texts, "hashing", 32, 64, Logger("bench"))
     rows = [{"object_row": i // p.per_object, "text_row": i} for i in range(p.batch_size)]
     gt = torch.from_numpy((objects.xyz[[r["object_row"] for r in rows], :, 2] > 0).astype(np.float32))
     out = {"points": points, "batch_size": p.batch_size, "steps_default_profile": p.steps}

@@ -17,8 +17,15 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+from schemas.errors import DatasetError
 
 # numpy and torch are imported where used: planning a run reads `model_path` without loading them
+if TYPE_CHECKING:
+    import numpy as np
+    import torch
+
 MODEL_ENV = "GRASPLINE_MANO_MODEL"
 MODEL_FLAG = "--mano-model"
 N_VERTICES, N_JOINTS, N_BETAS, N_FACES = 778, 16, 10, 1538
@@ -27,13 +34,14 @@ N_VERTICES, N_JOINTS, N_BETAS, N_FACES = 778, 16, 10, 1538
 FINGERTIP_VERTICES = (745, 317, 444, 556, 673)
 JOINT_ORDER = (0, 13, 14, 15, 16, 1, 2, 3, 17, 4, 5, 6, 18, 10, 11, 12, 19, 7, 8, 9, 20)
 FIELDS = {
-    "v_template": (N_VERTICES, 3), "shapedirs": (N_VERTICES, 3, N_BETAS), "posedirs": (N_VERTICES, 3, 9 * (N_JOINTS - 1)),
+    "v_template": (N_VERTICES, 3), "shapedirs": (N_VERTICES, 3, N_BETAS),
+    "posedirs": (N_VERTICES, 3, 9 * (N_JOINTS - 1)),
     "J_regressor": (N_JOINTS, N_VERTICES), "weights": (N_VERTICES, N_JOINTS), "f": (N_FACES, 3),
     "kintree_table": (2, N_JOINTS), "hands_components": (45, 45), "hands_mean": (45,),
 }
 
 
-class MANOModelMissing(ValueError):
+class MANOModelMissing(DatasetError):
     pass
 
 
@@ -79,7 +87,8 @@ class MANOModel:
         parents = arrays.pop("kintree_table")[0].astype(np.int64)
         parents[0] = -1  # the root's parent is stored as 2**32 − 1
         if any(not 0 <= p < k for k, p in enumerate(parents) if k):
-            raise ValueError(f"{path}: field 'kintree_table': every joint but the root needs an earlier parent, got {parents.tolist()}")
+            raise ValueError(f"{path}: field 'kintree_table': every joint but the root needs an earlier parent, "
+                             f"got {parents.tolist()}")
         arrays["f"] = arrays["f"].astype(np.int64)
         if arrays["f"].min() < 0 or arrays["f"].max() >= N_VERTICES:
             raise ValueError(f"{path}: field 'f': vertex indices must lie in [0, {N_VERTICES})")
@@ -119,7 +128,10 @@ class MANOLayer:
         import torch
 
         dtype = dtype or torch.float32
-        t = lambda a: torch.as_tensor(a, dtype=dtype)
+
+        def t(a):
+            return torch.as_tensor(a, dtype=dtype)
+
         self.v_template = t(model.v_template)            # (V, 3)
         self.shapedirs = t(model.shapedirs)              # (V, 3, 10)
         self.posedirs = t(model.posedirs)                # (V, 3, 135)
@@ -139,8 +151,6 @@ class MANOLayer:
 
     def shaped(self, betas: torch.Tensor, v_template: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         """Eq. 2: v_shaped = T̄ + Σ β_n S_n, and J(β) = 𝒥 v_shaped. (B, V, 3), (B, 16, 3)."""
-        import torch
-
         template = self.v_template if v_template is None else v_template
         V = len(self.v_template)
         # matmuls rather than einsum: torch's einsum costs ~20 ms a call here
@@ -224,7 +234,8 @@ def reframe(layer: MANOLayer, global_orient: np.ndarray, transl: np.ndarray, bet
     """The (global_orient, transl) that put the same hand in a new frame x' = rot x + trans.
 
     With v = R (v_rest − J0) + J0 + t, the new hand is R' = rot R and t' = rot (J0 + t) + trans − J0:
-    J0 depends on the shape, so this needs the model. Shapes (B, 3), (B, 3), (B, 10), (3, 3) or (B, 3, 3), (3,) or (B, 3).
+    J0 depends on the shape, so this needs the model.
+    Shapes (B, 3), (B, 3), (B, 10), (3, 3) or (B, 3, 3), (3,) or (B, 3).
     """
     import numpy as np
     import torch

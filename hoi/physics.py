@@ -54,7 +54,8 @@ class GraspSimulator:
         p.setPhysicsEngineParameter(fixedTimeStep=TIME_STEP_S, physicsClientId=self.client)
         self.steps = int(round(seconds / TIME_STEP_S))
         self.com = np.asarray(centre_of_mass, dtype=float)
-        shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(compound_obj(convex_pieces)), physicsClientId=self.client)
+        shape = p.createCollisionShape(p.GEOM_MESH, fileName=str(compound_obj(convex_pieces)),
+                                       physicsClientId=self.client)
         self.object = p.createMultiBody(baseMass=OBJECT_MASS_KG, baseCollisionShapeIndex=shape,
                                         baseInertialFramePosition=self.com.tolist(), physicsClientId=self.client)
         p.changeDynamics(self.object, -1, lateralFriction=FRICTION, restitution=0.0, physicsClientId=self.client)
@@ -88,7 +89,8 @@ class GraspSimulator:
         try:
             for i, d in enumerate(directions):
                 # PyBullet places a base by its centre of mass: at self.com the object is where the grasp saw it.
-                p.resetBasePositionAndOrientation(self.object, self.com.tolist(), [0, 0, 0, 1], physicsClientId=self.client)
+                p.resetBasePositionAndOrientation(self.object, self.com.tolist(), [0, 0, 0, 1],
+                                                  physicsClientId=self.client)
                 p.resetBaseVelocity(self.object, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
                 p.setGravity(*(GRAVITY * d), physicsClientId=self.client)
                 for step in range(1, self.steps + 1):

@@ -17,8 +17,10 @@ import pickle
 import zipfile
 from pathlib import Path
 
+from schemas.errors import DatasetError
 
-class RefusedPickle(pickle.UnpicklingError):
+
+class RefusedPickle(DatasetError, pickle.UnpicklingError):
     """A pickle asked for a global outside the admitted set, or was not a readable pickle."""
 
     def __init__(self, source, reason: str):
@@ -73,7 +75,8 @@ ADMITTED = {
     ("_codecs", "encode"): _codecs_encode,   # protocol-2 pickles spell bytes as encode(text, 'latin1')
     # `_reconstructor(cls, base, state)` only instantiates classes that themselves passed this table
     ("copy_reg", "_reconstructor"): _copyreg, ("copyreg", "_reconstructor"): _copyreg,
-    **{(m, n): _builtin for m in ("builtins", "__builtin__") for n in ("object", "set", "frozenset", "complex", "slice")},
+    **{(m, n): _builtin for m in ("builtins", "__builtin__")
+       for n in ("object", "set", "frozenset", "complex", "slice")},
 }
 
 
@@ -174,5 +177,6 @@ def load_npz(path: Path | str) -> dict:
             except RefusedPickle:
                 raise
             except (ValueError, OSError, EOFError, zipfile.BadZipFile) as e:
-                raise RefusedPickle(path, f"member {name!r} is not a readable array ({e}); truncated or damaged?") from None
+                raise RefusedPickle(path, f"member {name!r} is not a readable array ({e}); "
+                                          "truncated or damaged?") from None
     return out

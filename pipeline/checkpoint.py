@@ -4,6 +4,10 @@ A checkpoint is a folder `step-<n>/` written under a temporary name and renamed,
 folder is always complete. Restoring it puts the run exactly where it was: a killed training run
 resumed from step n gives the same weights as one that never stopped, provided the training loop
 draws its randomness only from the RNGs saved here.
+
+`save(..., extra=)` keeps a JSON-serialisable dict beside them in state.json (what a figure of the
+run needs that the weights do not hold, e.g. the last steps' losses); `restore` puts it back in
+`checkpointer.extra` ({} when nothing was restored or the checkpoint has none).
 """
 from __future__ import annotations
 
@@ -20,16 +24,21 @@ class Checkpointer:
         self.folder = folder
         self.every = every
         self.log = log or (lambda message: None)
+        self.extra: dict = {}
 
     def latest(self) -> Path | None:
         steps = sorted(self.folder.glob("step-*"), key=lambda p: int(p.name.split("-")[1]))
         return steps[-1] if steps else None
 
     def restore(self, model, optimizer=None, generator=None) -> int:
-        """Load the newest checkpoint into model/optimizer/generator; returns its step (0 if none)."""
+        """Load the newest checkpoint into model/optimizer/generator; returns its step (0 if none).
+
+        The checkpoint's `extra` dict (see `save`) is left in `self.extra`.
+        """
         import torch
         from safetensors.torch import load_file
 
+        self.extra = {}
         path = self.latest()
         if path is None:
             return 0
@@ -41,13 +50,16 @@ class Checkpointer:
         torch.set_rng_state(tensors["rng.torch"])
         if generator is not None:
             generator.set_state(tensors["rng.generator"])
+        self.extra = meta.get("extra") or {}
         self.log(f"resumed from checkpoint at step {meta['step']}")
         return int(meta["step"])
 
     def due(self, step: int) -> bool:
         return step % self.every == 0
 
-    def save(self, step: int, model, optimizer=None, generator=None) -> None:
+    def save(self, step: int, model, optimizer=None, generator=None, extra: dict | None = None) -> None:
+        """Write checkpoint `step`; `extra` (JSON-serialisable) goes into state.json and comes back in
+        `self.extra` on `restore`."""
         import torch
         from safetensors.torch import save_file
 
@@ -55,6 +67,8 @@ class Checkpointer:
         meta = {"step": step, "optimizer": None}
         if optimizer is not None:
             meta["optimizer"] = _flatten_optimizer(optimizer.state_dict(), tensors)
+        if extra is not None:
+            meta["extra"] = extra
         tensors["rng.torch"] = torch.get_rng_state()
         if generator is not None:
             tensors["rng.generator"] = generator.get_state()

@@ -1,4 +1,4 @@
-"""`graspline`: run the DAG, inspect and verify its artifacts."""
+"""`graspline`: run the DAG, sweep a stage over seeds and params, inspect and verify its artifacts."""
 from __future__ import annotations
 
 import argparse
@@ -8,7 +8,8 @@ import shutil
 import sys
 from pathlib import Path
 
-LOCK_FILE = "graspline.lock"
+from pipeline.lockfile import LOCK_FILE
+from schemas.errors import GrasplineError, ProfileError, StageFailed
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -19,25 +20,40 @@ def _parser() -> argparse.ArgumentParser:
         sp.add_argument("--profile", default="default", help="tiny | default | full (default: default)")
         sp.add_argument("--store", default=None, help="artifact store (default: $GRASPLINE_STORE or ./artifacts)")
         sp.add_argument("--param", action="append", default=[], metavar="STAGE.FIELD=VALUE",
-                        help="override one stage param (repeatable)")
+                        help="override one stage param (repeatable); STAGE.seed=K sets a stage's seed")
         sp.add_argument("--mano-model", default=None, metavar="PATH",
                         help="MANO_RIGHT.pkl, for sources with MANO hands (default: $GRASPLINE_MANO_MODEL)")
         return sp
 
-    run = common(sub.add_parser("run", help="build the named stages (default: all) and whatever upstream is stale"))
+    def building(sp):
+        sp.add_argument("--jobs", type=int, default=None,
+                        help="threads the stages running side by side may use together (default: cores)")
+        sp.add_argument("--executor", default="local", choices=("local", "ray"))
+        sp.add_argument("--workers", type=int, default=None,
+                        help="most shard workers one stage may use (default: --jobs)")
+        sp.add_argument("--ray-address", default=None, help="join this Ray cluster (default: start a local one)")
+        return sp
+
+    run = building(common(sub.add_parser(
+        "run", help="build the named stages (default: all) and what is stale upstream")))
     run.add_argument("stages", nargs="*")
-    run.add_argument("--executor", default="local", choices=("local", "ray"))
-    run.add_argument("--workers", type=int, default=None, help="parallel shard workers (default: cores)")
-    run.add_argument("--ray-address", default=None, help="join this Ray cluster (default: start a local one)")
     run.add_argument("--force", action="store_true", help="rebuild the named stages even if up to date")
+    sweep = building(common(sub.add_parser(
+        "sweep", help="build a stage for every combination of seeds and param values; a table of its metrics")))
+    sweep.add_argument("stage")
+    sweep.add_argument("--seeds", default=None, help="comma-separated seeds (default: the profile's)")
+    sweep.add_argument("--metrics", default=".", metavar="REGEX", help="metrics to tabulate (default: all)")
+    sweep.epilog = ("--param STAGE.FIELD=v1,v2 sweeps the named stage's field over the values "
+                    "(tuple-valued fields: separate the alternatives with ';')")
     status = common(sub.add_parser("status", help="each stage: up to date, stale (why) or missing"))
-    status.add_argument("--against-lock", action="store_true", help=f"list stages whose key differs from {LOCK_FILE}")
+    status.add_argument("--against-lock", action="store_true",
+                        help=f"compare every stage's key and bytes with {LOCK_FILE}")
     show = common(sub.add_parser("show", help="the current artifact's manifest as JSON"))
     show.add_argument("stage")
     common(sub.add_parser("verify", help="re-hash every file of the current artifacts"))
-    common(sub.add_parser("lock", help=f"write the current key of every stage to {LOCK_FILE}"))
+    common(sub.add_parser("lock", help=f"write every stage's key and artifact digest to {LOCK_FILE}"))
     common(sub.add_parser("dag", help="the stages and what each reads"))
-    log = common(sub.add_parser("log", help="a stage's build history"))
+    log = common(sub.add_parser("log", help="a stage's build history: when, how long, beside what"))
     log.add_argument("stage")
     gc = common(sub.add_parser("gc", help="delete artifacts no profile points at and no lock names"))
     gc.add_argument("--dry-run", action="store_true")
@@ -50,68 +66,96 @@ def _overrides(pairs: list[str]) -> dict[str, dict[str, str]]:
         target, sep, value = pair.partition("=")
         stage, dot, field = target.partition(".")
         if not (sep and dot and stage and field):
-            raise SystemExit(f"graspline: --param {pair!r}: expected STAGE.FIELD=VALUE")
+            raise ProfileError(f"--param {pair!r}: expected STAGE.FIELD=VALUE")
         out.setdefault(stage, {})[field] = value
     return out
 
 
-def _engine(args):
+def _engine(args, overrides: dict | None = None):
     from pipeline.registry import load_dag
     from pipeline.runner import Engine
     from pipeline.store import Store
 
     store = Store(Path(args.store or os.environ.get("GRASPLINE_STORE") or "artifacts"))
     if args.mano_model:  # stages read it from the environment, as the shard workers inherit it
-        os.environ["GRASPLINE_MANO_MODEL"] = str(Path(args.mano_model).resolve())
+        os.environ["GRASPLINE_MANO_MODEL"] = str(Path(args.mano_model).expanduser().resolve())
     extra = {}
-    if args.command == "run":
-        extra = dict(executor=args.executor, workers=args.workers, ray_address=args.ray_address)
-    return Engine(load_dag(), store, args.profile, _overrides(args.param), **extra)
+    if args.command in ("run", "sweep"):
+        extra = dict(executor=args.executor, workers=args.workers, ray_address=args.ray_address, jobs=args.jobs)
+    overrides = _overrides(args.param) if overrides is None else overrides
+    return Engine(load_dag(), store, args.profile, overrides, **extra)
 
 
 def main(argv=None) -> int:
     args = _parser().parse_args(argv)
-    from pipeline.profiles import ProfileError
-    from pipeline.runner import StageFailed
-
     try:
-        engine = _engine(args)
-        return COMMANDS[args.command](engine, args) or 0
-    except (StageFailed, ProfileError, KeyError, ValueError) as e:
-        message = e.args[0] if isinstance(e, KeyError) and e.args else e
-        print(f"graspline: {message}", file=sys.stderr)
+        return COMMANDS[args.command](args) or 0
+    except GrasplineError as e:
+        if isinstance(e, StageFailed) and e.traceback:
+            print(e.traceback, file=sys.stderr)
+        print(f"graspline: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("graspline: interrupted; finished shards are kept, rerun to resume", file=sys.stderr)
         return 130
 
 
-def cmd_run(engine, args):
-    engine.run(args.stages or None, force=args.force)
+def cmd_run(args):
+    _engine(args).run(args.stages or None, force=args.force)
 
 
-def cmd_status(engine, args):
+def cmd_sweep(args):
+    from pipeline.sweep import sweep
+
+    sweep(args, lambda overrides: _engine(args, overrides), _overrides(args.param))
+
+
+def cmd_status(args):
+    engine = _engine(args)
     if args.against_lock:
-        locked = _read_lock(engine).get(engine.profile, {})
-        changed = [n for n in engine.dag.stages if locked.get(n) != engine.plan(n).key]
-        for name in changed:
-            print(f"{name}: key {engine.plan(name).key} differs from lock {locked.get(name, '(none)')}")
-        if not changed:
-            print(f"all stages match {LOCK_FILE} [{engine.profile}]")
-        return
+        return _status_against_lock(engine)
     for name in engine.dag.stages:
         state, detail = engine.status(name)
-        print(f"{name}: {state} ({detail})")
+        last = _last_build(engine, name, detail) if state == "up to date" else ""
+        print(f"{name}: {state} ({detail}){last}")
+    engine.save_caches()
 
 
-def cmd_show(engine, args):
+def _last_build(engine, name: str, key: str) -> str:
+    builds = [r for r in engine.store.history(name) if r.get("key") == key and r.get("event") == "ran"]
+    if not builds or "seconds" not in builds[-1]:
+        return ""
+    r = builds[-1]
+    beside = f", beside {', '.join(r['alongside'])}" if r.get("alongside") else ""
+    return f"; built {r.get('started', r['time'])} in {r['seconds']:.1f} s{beside}"
+
+
+def _status_against_lock(engine) -> int:
+    from pipeline import lockfile
+    from pipeline.build import cpu_model
+
+    locked = lockfile.read(Path(LOCK_FILE)).get(engine.profile, {})
+    rows = lockfile.compare(engine, locked, cpu_model())
+    for name, _, said in rows:
+        print(f"{name}: {said}")
+    if all(matches for _, matches, _ in rows):
+        differ = sum("bytes differ" in said for _, _, said in rows)
+        print(f"all stages match {LOCK_FILE} [{engine.profile}] by key"
+              + (f"; {differ} with other bytes" if differ else ""))
+    engine.save_caches()
+    return 0
+
+
+def cmd_show(args):
+    engine = _engine(args)
     key = engine.store.current(args.stage).get(engine.profile)
     if not key:
-        raise ValueError(f"{args.stage}: no artifact for profile {engine.profile!r}; run it first")
+        raise GrasplineError(f"{args.stage}: no artifact for profile {engine.profile!r}; run it first")
     print(json.dumps(engine.store.artifact(args.stage, key).manifest, indent=1, sort_keys=True))
 
 
-def cmd_verify(engine, args):
+def cmd_verify(args):
+    engine = _engine(args)
     bad = checked = 0
     for name in engine.dag.stages:
         key = engine.store.current(name).get(engine.profile)
@@ -128,33 +172,45 @@ def cmd_verify(engine, args):
     return 1 if bad else 0
 
 
-def cmd_lock(engine, args):
-    data = _read_lock(engine)
-    data[engine.profile] = {n: engine.plan(n).key for n in engine.dag.stages}
+def cmd_lock(args):
+    from pipeline import lockfile
+
+    engine = _engine(args)
     path = Path(LOCK_FILE)
+    data = lockfile.read(path)
+    data[engine.profile] = lockfile.entries(engine)
     path.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")
-    print(f"wrote {path} [{engine.profile}]: {len(data[engine.profile])} stages")
+    digested = sum("digest" in e for e in data[engine.profile].values())
+    print(f"wrote {path} [{engine.profile}]: {len(data[engine.profile])} stages, {digested} with their bytes' digest")
+    engine.save_caches()
 
 
-def cmd_dag(engine, args):
+def cmd_dag(args):
+    engine = _engine(args)
     for name, stage in engine.dag.stages.items():
         reads = ", ".join(stage.upstream) or "(source)"
         print(f"{name:20s} <- {reads}")
 
 
-def cmd_log(engine, args):
+def cmd_log(args):
+    engine = _engine(args)
     for r in engine.store.history(args.stage):
         why = f" ({r['why']})" if r.get("why") else ""
-        print(f"{r['time']} [{r['profile']}] {r['event']} {r['key']}{why}")
+        took = f" in {r['seconds']:.1f} s" if "seconds" in r else ""
+        beside = f", beside {', '.join(r['alongside'])}" if r.get("alongside") else ""
+        threads = f" [{r['threads']} thread(s), {r['workers']} worker(s)]" if "threads" in r else ""
+        print(f"{r['time']} [{r['profile']}] {r['event']} {r['key']}{why}{took}{threads}{beside}")
 
 
-def cmd_gc(engine, args):
+def cmd_gc(args):
+    from pipeline import lockfile
     from pipeline.locking import is_locked
 
+    engine = _engine(args)
     keep = {name: set(engine.store.current(name).values()) for name in engine.dag.stages}
-    for profile_keys in _read_lock(engine).values():
-        for name, key in profile_keys.items():
-            keep.setdefault(name, set()).add(key)
+    for profile_entries in lockfile.read(Path(LOCK_FILE)).values():
+        for name, entry in profile_entries.items():
+            keep.setdefault(name, set()).add(entry["key"])
     freed = 0
     for name in engine.dag.stages:
         stage_dir = engine.store.stage_dir(name)
@@ -171,13 +227,8 @@ def cmd_gc(engine, args):
     print(f"{'would free' if args.dry_run else 'freed'} {freed / 1e6:.1f} MB")
 
 
-def _read_lock(engine) -> dict:
-    path = Path(LOCK_FILE)
-    return json.loads(path.read_text()) if path.exists() else {}
-
-
-COMMANDS = {"run": cmd_run, "status": cmd_status, "show": cmd_show, "verify": cmd_verify, "lock": cmd_lock,
-            "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc}
+COMMANDS = {"run": cmd_run, "sweep": cmd_sweep, "status": cmd_status, "show": cmd_show, "verify": cmd_verify,
+            "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc}
 
 
 if __name__ == "__main__":

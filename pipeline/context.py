@@ -12,21 +12,28 @@ from pipeline.store import Artifact
 
 class Context:
     """out: the folder to write into (the partial folder; committed when run returns).
-    params: the stage's params. upstream: {stage name: Artifact}, read-only.
-    metrics: a flat dict of numbers, written to metrics.json; units in key names.
+    params: the stage's params. seed: the stage's seed. upstream: {stage name: Artifact}, read-only.
+    inputs: {name: absolute path} of the stage's external inputs, resolved by the engine (`~` and
+      paths relative to the repository expanded once); their content is in the key.
+    metrics: a flat dict of numbers, written to metrics.json; units in key names. Only what the
+      result is: the same whether or not the run was killed and resumed.
+    timings: facts of this run (seconds, per-item times, the step a training resumed from), written
+      to the manifest's "timings", never to an artifact file: they differ from run to run.
     """
 
     def __init__(self, stage: str, key: str, params, seed: int, out: Path,
-                 upstream: dict[str, Artifact], executor, log: Logger):
+                 upstream: dict[str, Artifact], inputs: dict[str, Path], executor, log: Logger):
         self.stage = stage
         self.key = key
         self.params = params
         self.seed = seed
         self.out = out
         self.upstream = upstream
+        self.inputs = inputs
         self.executor = executor
         self.log = log
         self.metrics: dict[str, float] = {}
+        self.timings: dict[str, float] = {}
 
     def rng(self, *stream):
         """A numpy Generator seeded from (global seed, stage, stream)."""
@@ -51,7 +58,10 @@ class Context:
         upstream = {n: a.path for n, a in self.upstream.items()}
         shards = [Shard(self.stage, name, i, items[start:start + shard_size], self.seed, self.params, upstream)
                   for i, start in enumerate(range(0, len(items), shard_size))]
-        path = lambda shard: folder / f"{shard.index:05d}.safetensors"
+
+        def path(shard):
+            return folder / f"{shard.index:05d}.safetensors"
+
         todo = [s for s in shards if not path(s).exists()]
         progress = self.log.progress(len(items), unit)
         if len(todo) < len(shards):

@@ -19,6 +19,7 @@ class ShardError(RuntimeError):
         super().__init__(f"stage {shard.stage!r}: shard {shard.name}/{shard.index} "
                          f"({len(shard.items)} items) failed: {type(cause).__name__}: {cause}")
         self.shard = shard
+        self.cause = cause
         self.details = details
 
 
@@ -79,7 +80,8 @@ class RayExecutor:
 
         if not ray.is_initialized():
             env = {"env_vars": {"PYTHONPATH": str(REPO_ROOT), **{v: "1" for v in THREAD_VARS}}}
-            kwargs = dict(address=self.address) if self.address else dict(num_cpus=self.workers, include_dashboard=False)
+            kwargs = (dict(address=self.address) if self.address
+                      else dict(num_cpus=self.workers, include_dashboard=False))
             ray.init(runtime_env=env, log_to_driver=False, configure_logging=False, **kwargs)
         remote = ray.remote(num_cpus=1, max_retries=0)(run_shard)
         pending = {remote.remote(fn, shard): shard for shard in shards}

@@ -31,6 +31,7 @@ class HashCache:
     def __init__(self, path: Path):
         self.path = path
         self.dirty = False
+        self.updated: dict[str, list] = {}  # entries this process added or changed (a build hands them back)
         try:
             self.entries: dict[str, list] = json.loads(path.read_text())
         except (FileNotFoundError, ValueError):
@@ -44,15 +45,24 @@ class HashCache:
         if entry and entry[:3] == stamp:
             return entry[3]
         digest = sha256_file(path)
-        self.entries[key] = stamp + [digest]
-        self.dirty = True
+        self._set(key, stamp + [digest])
         return digest
 
     def remember(self, path: Path, digest: str) -> None:
         """Record a hash computed elsewhere (for files just written)."""
         st = path.stat()
-        self.entries[str(path.resolve())] = [st.st_size, st.st_mtime_ns, st.st_ino, digest]
-        self.dirty = True
+        self._set(str(path.resolve()), [st.st_size, st.st_mtime_ns, st.st_ino, digest])
+
+    def merge(self, entries: dict[str, list]) -> None:
+        """Take in entries another process computed (a stage built in its own process)."""
+        for key, entry in entries.items():
+            self._set(key, entry)
+
+    def _set(self, key: str, entry: list) -> None:
+        if self.entries.get(key) != entry:
+            self.entries[key] = entry
+            self.updated[key] = entry
+            self.dirty = True
 
     def tree_hash(self, root: Path) -> str:
         """Hash of a file or a folder: relative paths and content hashes, in sorted order."""

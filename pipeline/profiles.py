@@ -12,12 +12,13 @@ import tomllib
 import typing
 from pathlib import Path
 
+from schemas.errors import ProfileError
+
 PROFILES = ("tiny", "default", "full")
 DEFAULT_SEED = 0
+SEED = "seed"  # every stage's seed param: the profile's seed unless a profile table or --param sets it
 
-
-class ProfileError(ValueError):
-    pass
+__all__ = ["PROFILES", "ProfileError", "build_params", "load_profiles", "profile_seed", "stage_seed"]
 
 
 def load_profiles(path: Path) -> dict:
@@ -38,24 +39,41 @@ def profile_seed(profiles: dict, profile: str) -> int:
     return int(profiles.get(profile, {}).get("seed", DEFAULT_SEED))
 
 
-def build_params(stage, profiles: dict, profile: str, overrides: dict[str, str], source: str):
-    """Dataclass defaults, then the profile's table for this stage, then `--param` overrides."""
+def stage_seed(profiles: dict, profile: str, stage: str, override: str | None) -> int:
+    """A stage's seed: `--param STAGE.seed=K`, else the profile's `[profile.stage] seed`, else the profile's."""
+    table = profiles.get(profile, {}).get(stage, {})
+    value, where = (override, "--param") if override is not None else (table.get(SEED), f"profile [{profile}.{stage}]")
+    if value is None:
+        return profile_seed(profiles, profile)
+    return _coerce(value, int, f"{where}: {stage}.{SEED}")
+
+
+def build_params(stage, profiles: dict, profile: str, overrides: dict[str, str], profiles_file: str):
+    """Dataclass defaults, then the profile's table for this stage, then `--param` overrides.
+
+    A bad value names where it came from: the profile file's table or `--param`. `seed` is not a
+    field of the dataclass: it is every stage's, read by `stage_seed`.
+    """
     if profile not in PROFILES:
         raise ProfileError(f"unknown profile {profile!r}; expected one of {', '.join(PROFILES)}")
-    values = dict(profiles.get(profile, {}).get(stage.name, {}))
-    values.update(overrides)
+    from_profile = {k: v for k, v in profiles.get(profile, {}).get(stage.name, {}).items() if k != SEED}
+    from_override = {k: v for k, v in overrides.items() if k != SEED}
+    sources = {**{k: f"{profiles_file} [{profile}.{stage.name}]" for k in from_profile},
+               **{k: "--param" for k in from_override}}
+    values = {**from_profile, **from_override}
     fields = {f.name: f for f in dataclasses.fields(stage.params)}
     hints = typing.get_type_hints(stage.params)
     kwargs = {}
     for name, value in values.items():
         if name not in fields:
-            raise ProfileError(f"{source}: stage {stage.name!r} has no param {name!r}; "
-                               f"known: {', '.join(fields)}")
-        kwargs[name] = _coerce(value, hints[name], f"{source}: {stage.name}.{name}")
+            raise ProfileError(f"{sources[name]}: stage {stage.name!r} has no param {name!r}; "
+                               f"known: {', '.join([*fields, SEED])}")
+        kwargs[name] = _coerce(value, hints[name], f"{sources[name]}: {stage.name}.{name}")
     try:
         return stage.params(**kwargs)
     except (TypeError, ValueError) as e:
-        raise ProfileError(f"{source}: {stage.name}: {e}") from None
+        where = " and ".join(sorted(set(sources.values()))) or "the defaults"
+        raise ProfileError(f"{where}: {stage.name}: {e}") from None
 
 
 def _coerce(value, hint, where: str):

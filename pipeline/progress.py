@@ -15,6 +15,10 @@ class Logger:
 
     def __call__(self, message: str) -> None:
         print(f"[{self.stage}] {message}", file=sys.stderr, flush=True)
+        self.to_file(message)
+
+    def to_file(self, message: str) -> None:
+        """Only into stage.log (a traceback: the terminal gets the one-line error)."""
         if self.logfile:
             with open(self.logfile, "a") as f:
                 f.write(f"{time.strftime('%H:%M:%S')} {message}\n")

@@ -9,8 +9,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.stage import Stage
+from schemas.errors import GrasplineError
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
+
+
+def resolve_input(path: str) -> Path:
+    """Where an external input named in params lives: `~` expanded, a relative path taken from the
+    repository root. The one place such paths are resolved; stages read them from `ctx.inputs`."""
+    p = Path(path).expanduser()
+    return p if p.is_absolute() else REPO_ROOT / p
 
 
 @dataclass(frozen=True)
@@ -28,7 +36,7 @@ class Dag:
             if name in needed:
                 continue
             if name not in self.stages:
-                raise KeyError(f"unknown stage {name!r}; known: {', '.join(self.stages)}")
+                raise GrasplineError(f"unknown stage {name!r}; known: {', '.join(self.stages)}")
             needed.add(name)
             todo.extend(self.stages[name].upstream)
         return [n for n in self.stages if n in needed]

@@ -27,6 +27,12 @@ def seed_sequence(seed: int, stage: str, *stream):
     return np.random.SeedSequence(words)
 
 
+def seed_words(seed: int, stage: str, *stream) -> list[int]:
+    """Two 32-bit words from (seed, stage, stream), without numpy (a stage may not import it)."""
+    digest = hashlib.sha256(json.dumps([seed, stage, *map(str, stream)]).encode()).digest()
+    return [int.from_bytes(digest[:4], "little"), int.from_bytes(digest[4:8], "little")]
+
+
 @dataclass(frozen=True)
 class Shard:
     stage: str
@@ -43,7 +49,8 @@ class Shard:
         return np.random.default_rng(seed_sequence(self.seed, self.stage, self.name, self.index))
 
     def torch_seed(self) -> int:
-        return int(seed_sequence(self.seed, self.stage, self.name, self.index).generate_state(1, dtype="uint64")[0] >> 1)
+        state = seed_sequence(self.seed, self.stage, self.name, self.index).generate_state(1, dtype="uint64")
+        return int(state[0] >> 1)
 
 
 def write_result(path: Path, result: dict) -> None:

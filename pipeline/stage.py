@@ -18,6 +18,12 @@ class Stage:
     key_params: the params as they enter the key (default: every field). A stage whose params name
       where an external input lives returns them without the location, so the key follows the
       input's content (hashed through `inputs`), not where it is on disk.
+    outputs: what the artifact must hold (`schemas.outputs` Table / Array / File entries, declared in
+      the stage's `schemas/` module); the engine checks them before the commit.
+    threads: the math threads the stage's process uses, from its params (default 1); the scheduler
+      keeps the running stages' threads within `--jobs`.
+    sharded: the stage maps shards over worker processes (`ctx.map`); the scheduler grants it between 1
+      and `--workers` workers, as many as are free when it starts (results do not depend on how many).
     schema_version: bump when the artifact's layout changes without a code change that shows it.
     """
 
@@ -27,6 +33,9 @@ class Stage:
     upstream: tuple[str, ...] = ()
     inputs: Callable[[object], dict[str, str]] = field(default=lambda params: {})
     key_params: Callable[[object], dict] | None = None
+    outputs: tuple = ()
+    threads: Callable[[object], int] = field(default=lambda params: 1)
+    sharded: bool = False
     schema_version: int = 1
     doc: str = ""
 

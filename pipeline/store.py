@@ -156,7 +156,8 @@ class Store:
             return
         self.stage_dir(stage).mkdir(parents=True, exist_ok=True)
         write_json_atomic(self.stage_dir(stage) / "current.json", {**current, profile: key})
-        record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "profile": profile, "key": key, "event": event, **details}
+        record = {"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "profile": profile, "key": key, "event": event,
+                  **details}
         with open(self.stage_dir(stage) / "log.jsonl", "a") as f:
             f.write(json.dumps(record, sort_keys=True) + "\n")
 

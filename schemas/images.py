@@ -41,6 +41,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.outputs import Array, File, Table
+
 HAND_ACTIONS: tuple[str, ...] = ("pinch", "clench", "poke", "palm")
 BACKGROUND = -1
 AFFORDS_THRESHOLD = 0.5   # a part "affords" an action (its pixels enter the true mask) at this degree
@@ -91,6 +93,7 @@ RATING_COLUMNS = {
     "familiarity": "float32",        # the familiarity answer asked with this action (4 per image)
 }
 WORKER_COLUMNS = {"worker_id": "string", "catch_failed": "int16", "catch_asked": "int16", "kept": "bool"}
+LATENT_COLUMNS = {"image_id": "string", **{a: "float32" for a in HAND_ACTIONS}}  # 0-100, like the scores
 
 # The real path: a folder of MTurk exports turned into two CSV layouts (any number of files each).
 CROWD_RATINGS_GLOB = "ratings*.csv"  # worker_id,image_id,action,score,familiarity  (action in HAND_ACTIONS)
@@ -103,6 +106,7 @@ PREDICTIONS_TABLE = "predictions/predictions.parquet"
 FOLD_WEIGHTS = "weights/fold-{fold}.safetensors"
 SALIENCY = "saliency/saliency.npy"
 BOUNDS_PLOT = "plots/bounds.png"
+FOLDS_COLUMNS = {"image_id": "string", "fold": "int16"}
 PREDICTION_COLUMNS = {"image_id": "string", "fold": "int16",
                       "pinch": "float32", "clench": "float32", "poke": "float32", "palm": "float32"}
 
@@ -115,15 +119,49 @@ STIMULI_TABLE = "sheet/stimuli.parquet"
 SEGMENTATION_PREVIEW = "previews/grid.png"
 IOU_COLUMNS = {"image_id": "string", "action": "string", "iou": "float32",
                "true_pixels": "int32", "mask_pixels": "int32",
-               "whole_object_iou": "float32",   # the IoU of the object's whole foreground mask: the no-localisation baseline
-               "candidate_iou": "float32",      # the IoU of the map's candidate region (> candidate) alone, before GrabCut
+               # the IoU of the object's whole foreground mask: the no-localisation baseline
+               "whole_object_iou": "float32",
+               # the IoU of the map's candidate region (> candidate) alone, before GrabCut
+               "candidate_iou": "float32",
                "mask_object_share": "float32",  # the share of the object's foreground the mask covers
-               "map_auc": "float32"}   # how well the normalised map ranks the true pixels above the rest of the object; NaN if one side is empty
+               # how well the normalised map ranks the true pixels above the rest of the object; NaN if one
+               # side is empty
+               "map_auc": "float32"}
 STIMULUS_COLUMNS = {
     "stimulus_id": "string", "image_id": "string",
     "predicted_action": "string",    # the action with the highest predicted score: the one segmented
     "catch_action": "string",        # catch trials: the action the overlay tells the annotator to pick; else ""
 }
+
+# What each stage's artifact holds (checked by the engine before commit; schemas/outputs.py)
+RENDER_VIEWS_OUTPUTS = (
+    Table(VIEWS_TABLE, VIEW_COLUMNS),
+    Array(IMAGES, "uint8", 4),
+    Array(PART_MASKS, "int16", 3),
+    Table(PARTS_TABLE, PART_COLUMNS),
+    File(RENDER_PREVIEW, optional=True),
+)
+CROWD_SCORES_OUTPUTS = (
+    Table(SCORES_TABLE, SCORE_COLUMNS),
+    Table(RATINGS_TABLE, RATING_COLUMNS),
+    Table(WORKERS_TABLE, WORKER_COLUMNS),
+    Table(SEALED_LATENT, LATENT_COLUMNS, optional=True),   # synthetic crowd only
+)
+ACTION_AFFORDANCE_OUTPUTS = (
+    Table(FOLDS_TABLE, FOLDS_COLUMNS),
+    Table(PREDICTIONS_TABLE, PREDICTION_COLUMNS),
+    File(FOLD_WEIGHTS.format(fold="*")),
+    Array(SALIENCY, "float16", 4),
+    File(BOUNDS_PLOT),
+)
+ACTION_SEGMENTATION_OUTPUTS = (
+    Array(MASKS, "uint8", 4),
+    Table(IOU_TABLE, IOU_COLUMNS, nan_allowed=("map_auc",)),
+    File(SHEET_HTML),
+    File(SHEET_CSV),
+    Table(STIMULI_TABLE, STIMULUS_COLUMNS),
+    File(SEGMENTATION_PREVIEW, optional=True),
+)
 
 
 def image_id(object_id: str, view: int) -> str:

@@ -10,7 +10,8 @@
     objects/sources.json           dataset sources only: per object_id, the dataset's own identifiers
     samples/samples.parquet        one row per sample (SAMPLE_COLUMNS), row order = the arrays' order
     samples/hand_points-<s>.npy    (n, H, 3) float32 hand surface points, object frame, shard s
-    samples/keypoints-<s>.npy      (n, 21, 3) float32 hand keypoints (hoi.shadowhand KEYPOINT_NAMES order)
+    samples/keypoints-<s>.npy      (n, 21, 3) float32 hand keypoints (hoi.shadowhand KEYPOINT_NAMES order);
+                                   NaN for a hand without a kinematic model (AffordPose's GraspIt hand)
     sealed/truth.parquet           sample_id, label of the unlabelled pool: evaluation only (`sealed_truth`);
                                    UNLABELLED for datasets that carry no class (OakInk, GRAB, HO-3D)
     previews/                      renders for people; no stage reads them
@@ -21,12 +22,15 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.outputs import Array, File, Table
+
 OBJECTS_TABLE = "objects/objects.parquet"
 MESH_DIR = "objects/meshes"
 OBJECT_POINTS = "objects/points.npy"
 OBJECT_NORMALS = "objects/normals.npy"
 OBJECT_PART_INDEX = "objects/part_index.npy"
 OBJECT_POINT_LABEL = "objects/point_label.npy"
+SOURCES = "objects/sources.json"
 SAMPLES_TABLE = "samples/samples.parquet"
 HAND_POINTS = "samples/hand_points-{shard:05d}.npy"
 KEYPOINTS = "samples/keypoints-{shard:05d}.npy"
@@ -53,9 +57,26 @@ SAMPLE_COLUMNS = {
     "hand_pose_json": "string",       # the hand model's parameters; keys per model in hoi/hands.py
                                       # (ShadowHand: root_trans, root_rot (3×3), q)
     "shard": "int32", "row": "int32",  # where its arrays are: samples/*-<shard>.npy, row
-    "sim_displacement_cm": "float32", "penetration_volume_cm3": "float32",
+    "sim_displacement_cm": "float32",     # NaN where not simulated (no hold or hook test; dataset samples)
+    "penetration_volume_cm3": "float32",  # NaN for dataset samples (not measured)
     "contact": "bool", "held_6dir": "bool",
 }
+TRUTH_COLUMNS = {"sample_id": "string", "label": "int16"}
+
+OUTPUTS = (
+    Table(OBJECTS_TABLE, OBJECT_COLUMNS),
+    File(f"{MESH_DIR}/*.obj"),
+    Array(OBJECT_POINTS, "float32", 3),
+    Array(OBJECT_NORMALS, "float32", 3),
+    Array(OBJECT_PART_INDEX, "int16", 2),
+    Array(OBJECT_POINT_LABEL, "int16", 2),
+    File(SOURCES, optional=True),                       # dataset sources only
+    Table(SAMPLES_TABLE, SAMPLE_COLUMNS, nan_allowed=("sim_displacement_cm", "penetration_volume_cm3")),
+    Array(HAND_POINTS.replace("{shard:05d}", "*"), "float32", 3),
+    Array(KEYPOINTS.replace("{shard:05d}", "*"), "float32", 3, nan_allowed=True),  # NaN: hands without keypoints
+    Table(SEALED_TRUTH, TRUTH_COLUMNS),
+    File(f"{PREVIEWS}/*.png", optional=True),           # synthetic world only, preview_samples > 0
+)
 
 
 def sealed_truth(artifact_path: Path, purpose: str):

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.outputs import Array, Table
+
 INSTRUCTIONS_TABLE = "instructions/instructions.parquet"
 TEXTS_TABLE = "texts/texts.parquet"
 SENTENCE_EMBEDDINGS = "embeddings/sentence.npy"
@@ -37,6 +39,14 @@ INSTRUCTION_COLUMNS = {
     "text_row": "int32",         # row in texts.parquet and embeddings/*.npy
 }
 TEXT_COLUMNS = {"text": "string", "n_tokens": "int16"}
+
+OUTPUTS = (
+    Table(INSTRUCTIONS_TABLE, INSTRUCTION_COLUMNS),
+    Table(TEXTS_TABLE, TEXT_COLUMNS),
+    Array(SENTENCE_EMBEDDINGS, "float32", 2),
+    Array(TOKEN_EMBEDDINGS, "float16", 3),
+    Array(TOKEN_MASK, "bool", 2),
+)
 
 
 def read_instructions(artifact_path: Path) -> list[dict]:

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.outputs import Array, File, Table
+
 WEIGHTS = "model/point_affordance.safetensors"
 CONFIG = "model/config.json"
 MAPS_TABLE = "maps/maps.parquet"
@@ -36,6 +38,15 @@ EVAL_COLUMNS = {
     "instruction_id": "string", "category": "string", "label": "int16",
     "aiou": "float32", "auc": "float32", "sim": "float32", "mae": "float32",   # NaN where undefined
 }
+
+OUTPUTS = (
+    File(WEIGHTS),
+    File(CONFIG),
+    Table(MAPS_TABLE, MAP_COLUMNS),
+    Array(MAPS, "float32", 2),
+    Table(EVAL_TABLE, EVAL_COLUMNS, nan_allowed=("aiou", "auc", "sim", "mae")),
+    File(f"{PREVIEWS}/*.png", optional=True),   # only categories with test objects, preview_per_category > 0
+)
 
 
 def read_maps(artifact_path: Path, mmap: bool = True):

@@ -18,6 +18,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from schemas.outputs import File, Table
+
 LABELS_TABLE = "labels/labels.parquet"
 CLASSIFIER = "model/classifier.safetensors"
 SHEET_HTML = "sheets/round-{round}.html"
@@ -37,6 +39,17 @@ LABEL_COLUMNS = {
                               # for unresolved samples, of the last round that predicted them)
     "round": "int16",         # round that accepted it (0: labelled pool); -1 when unresolved
 }
+
+OUTPUTS = (
+    Table(LABELS_TABLE, LABEL_COLUMNS),
+    File(CLASSIFIER),
+    File(CLASSIFIER_CONFIG),
+    File(SHEET_HTML.format(round="*"), optional=True),   # a round that accepts nothing has no sheet
+    File(SHEET_CSV.format(round="*"), optional=True),
+    File(ROUNDS),
+    File(CONFUSION_PNG),
+    File(CONFUSION_JSON),
+)
 
 
 def read_labels(artifact_path: Path) -> dict[str, tuple[int, str]]:

@@ -17,8 +17,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from schemas.taxonomy import (CATEGORIES, HANDLE_GRASP as HG, LEVER, LIFT, PRESS, PULL, SUPPORT, TWIST,
-                              WRAP_GRASP as WRAP)
+from schemas.taxonomy import CATEGORIES, LEVER, LIFT, PRESS, PULL, SUPPORT, TWIST
+from schemas.taxonomy import HANDLE_GRASP as HG
+from schemas.taxonomy import WRAP_GRASP as WRAP
 
 from . import geometry as g
 from .instance import ObjectInstance, Part, assemble

@@ -182,7 +182,7 @@ def _load(n_surface_points: int, seed: int) -> ShadowHand:
     f64 = dict(dtype=torch.float64)
     return ShadowHand(
         joint_names=tuple(j.name for j in spec.joints),
-        link_names=tuple(l.name for l in spec.links),
+        link_names=tuple(link.name for link in spec.links),
         lower=torch.tensor([j.lower for j in spec.joints], **f64),
         upper=torch.tensor([j.upper for j in spec.joints], **f64),
         coupled=tuple((c.distal, c.middle) for c in spec.couplings),
@@ -193,11 +193,11 @@ def _load(n_surface_points: int, seed: int) -> ShadowHand:
         **_keypoints(spec),
         surface=surface.sample_surface(spec, n_surface_points, seed),
         primitives=prims,
-        self_collision=self_collision.build(prims, tree, tuple(l.name for l in spec.links)))
+        self_collision=self_collision.build(prims, tree, tuple(link.name for link in spec.links)))
 
 
 def _keypoints(spec: HandSpec) -> dict[str, torch.Tensor]:
-    links = [l.name for l in spec.links]
+    links = [link.name for link in spec.links]
     link, offset = [], []
     for source in _KEYPOINT_SOURCES:
         if source in spec.sites:

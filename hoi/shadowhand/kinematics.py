@@ -30,7 +30,7 @@ class KinematicTree:
     @staticmethod
     def from_spec(spec: HandSpec) -> "KinematicTree":
         links = spec.links
-        if links[0].parent != -1 or any(l.parent >= i for i, l in enumerate(links)):
+        if links[0].parent != -1 or any(link.parent >= i for i, link in enumerate(links)):
             raise ValueError("links must be in topological order with the root first")
         depth = [0] * len(links)
         for i, link in enumerate(links[1:], 1):
@@ -39,12 +39,12 @@ class KinematicTree:
         n_joints = len(spec.joints)
         f64 = dict(dtype=torch.float64)
         return KinematicTree(
-            parent=torch.tensor([l.parent for l in links]),
-            joint=torch.tensor([l.joint if l.joint >= 0 else n_joints for l in links]),
-            rest_rot=quat_to_matrix(torch.tensor(np.stack([l.quat for l in links]), **f64)),
-            rest_pos=torch.tensor(np.stack([l.pos for l in links]), **f64),
+            parent=torch.tensor([link.parent for link in links]),
+            joint=torch.tensor([link.joint if link.joint >= 0 else n_joints for link in links]),
+            rest_rot=quat_to_matrix(torch.tensor(np.stack([link.quat for link in links]), **f64)),
+            rest_pos=torch.tensor(np.stack([link.pos for link in links]), **f64),
             axis=torch.tensor(np.stack([j.axis for j in spec.joints]), **f64),
-            levels=levels, root=[l.name for l in links].index(ROOT_LINK))
+            levels=levels, root=[link.name for link in links].index(ROOT_LINK))
 
 
 def forward(tree: KinematicTree, root_trans: torch.Tensor, root_rot: torch.Tensor,

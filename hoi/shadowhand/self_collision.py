@@ -52,13 +52,13 @@ def build(prims: Primitives, tree: kinematics.KinematicTree, link_names: tuple[s
     def link_pair(i: int, k: int) -> tuple[int, int]:
         return tuple(sorted((int(prims.link[i]), int(prims.link[k]))))
 
-    with_geometry = {int(l) for l in prims.link if link_names[l] not in EXCLUDED_LINKS}
+    with_geometry = {int(link) for link in prims.link if link_names[link] not in EXCLUDED_LINKS}
     geom_parent = {}
-    for l in with_geometry:
-        p = int(tree.parent[l])
+    for link in with_geometry:
+        p = int(tree.parent[link])
         while p >= 0 and p not in with_geometry:
             p = int(tree.parent[p])
-        geom_parent[l] = p
+        geom_parent[link] = p
     candidate = {(a, b) for a in with_geometry for b in with_geometry
                  if a < b and geom_parent[a] != b and geom_parent[b] != a}
     non_capsules = range(prims.n_capsule, len(prims.names))

@@ -65,7 +65,7 @@ def sample_surface(spec: HandSpec, count: int, seed: int = 0) -> SurfaceSample:
         raise ValueError(f"need at least one surface point, got {count}")
     meshes = link_meshes(spec)
     links = list(meshes)
-    areas = np.array([meshes[l].area for l in links])
+    areas = np.array([meshes[link].area for link in links])
     share = count * areas / areas.sum()
     per_link = np.floor(share).astype(int)
     per_link[np.argsort(per_link - share, kind="stable")[: count - per_link.sum()]] += 1
@@ -89,6 +89,6 @@ def sample_surface(spec: HandSpec, count: int, seed: int = 0) -> SurfaceSample:
         pad[owner == link] = PAD_DIRECTIONS.get(spec.links[link].name, (0, 0, 0))
     contact = (normals * pad).sum(-1) > PAD_COS
     stops = np.cumsum(per_link)
-    segments = tuple((int(l), int(b - n), int(b)) for l, n, b in zip(links, per_link, stops) if n)
+    segments = tuple((int(link), int(end - n), int(end)) for link, n, end in zip(links, per_link, stops) if n)
     return SurfaceSample(torch.tensor(points), torch.tensor(normals), torch.tensor(owner),
                          torch.tensor(contact), segments)

@@ -102,7 +102,7 @@ def to_urdf(spec: HandSpec) -> str:
         lines += [f'    <visual>{_mesh(v)}<material name="hand"/></visual>' for v in spec.visuals if v.link == i]
         lines += [_collision(c) for c in spec.collisions if c.link == i]
         lines.append("  </link>")
-    for i, link in enumerate(spec.links):
+    for link in spec.links:
         if link.parent < 0:
             continue
         if link.joint < 0:

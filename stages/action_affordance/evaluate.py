@@ -64,8 +64,10 @@ def plot_bounds(path, model_acc: np.ndarray, random: np.ndarray, ceiling: np.nda
     import matplotlib.pyplot as plt
 
     names = list(layout.HAND_ACTIONS) + ["mean"]
-    cols = lambda a: np.concatenate([a, a.mean(-1, keepdims=True)], axis=-1)
-    model, rnd, ceil = cols(model_acc[None])[0], cols(random), cols(ceiling)
+    def with_mean(a):
+        return np.concatenate([a, a.mean(-1, keepdims=True)], axis=-1)
+
+    model, rnd, ceil = with_mean(model_acc[None])[0], with_mean(random), with_mean(ceiling)
     fig, axes = plt.subplots(1, 5, figsize=(15, 3), sharey=True)
     for k, (ax, name) in enumerate(zip(axes, names)):
         ax.hist(rnd[:, k], bins=30, color="tab:blue", alpha=0.7, density=True, label="random agent")

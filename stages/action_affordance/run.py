@@ -17,7 +17,8 @@ def run(ctx):
     scores = {s["image_id"]: s for s in pq.read_table(crowd / layout.SCORES_TABLE).to_pylist()}
     missing = [v["image_id"] for v in views if v["image_id"] not in scores]
     if missing:
-        raise ValueError(f"crowd_scores {layout.SCORES_TABLE}: no scores for {len(missing)} image(s), e.g. {missing[:3]}")
+        raise ValueError(f"crowd_scores {layout.SCORES_TABLE}: no scores for {len(missing)} image(s), "
+                         f"e.g. {missing[:3]}")
     rows = [i for i, v in enumerate(views) if p.views_per_object == 0 or v["view"] < p.views_per_object]
     used = [views[i] for i in rows]
     fold_of = assign_folds(used, p.folds, ctx.rng("folds"))
@@ -42,6 +43,7 @@ def run(ctx):
     write(ctx, used, fold_of, pred, saliency, results)
     ratings = pq.read_table(crowd / layout.RATINGS_TABLE).to_pylist()
     ctx.metrics.update(metrics(ctx, used, truth, pred, ratings, results, crowd))
+    ctx.timings["fold_train_seconds_mean"] = float(np.mean([x["seconds"] for x in results]))
     ctx.log(f"accuracy {ctx.metrics['accuracy_mean']:.3f} (random {ctx.metrics['random_accuracy_mean']:.3f}, "
             f"ceiling {ctx.metrics['ceiling_accuracy_mean']:.3f}), RMSE {ctx.metrics['rmse_mean']:.2f}, "
             f"r {ctx.metrics['pearson_r_mean']:.3f}")
@@ -98,8 +100,7 @@ def metrics(ctx, used, truth, pred, ratings, results, crowd_path) -> dict:
          "ceiling_accuracy_p2_5": float(np.percentile(ceiling.mean(1), 2.5)),
          "measurement_error_sd": float(np.sqrt(measurement)),
          "epochs_mean": float(np.mean([x["epochs"] for x in results])),
-         "best_epoch_mean": float(np.mean([x["best_epoch"] for x in results])),
-         "fold_train_seconds_mean": float(np.mean([x["seconds"] for x in results]))}
+         "best_epoch_mean": float(np.mean([x["best_epoch"] for x in results]))}
     for k, a in enumerate(layout.HAND_ACTIONS):
         m.update({f"accuracy_{a}": float(acc[k]), f"rmse_{a}": float(err[k]), f"pearson_r_{a}": float(r[k]),
                   f"median_{a}": float(medians[k]), f"random_accuracy_{a}": float(random[:, k].mean()),

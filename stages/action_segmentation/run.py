@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from schemas import images as layout
+from schemas.outputs import arrow_schema
 from stages.action_segmentation import segment, sheet
 
 
@@ -32,8 +33,8 @@ def run(ctx):
     sheet.write_preview(ctx, views, preds, masks, size)
     ctx.log(f"mean IoU {ctx.metrics['iou_mean']:.3f} over {len(ious)} (image, action) pairs (whole-object mask "
             f"{ctx.metrics['iou_whole_object_mean']:.3f}, map AUC {ctx.metrics['map_auc_mean']:.3f}, candidate region "
-            f"{ctx.metrics['iou_candidate_mean']:.3f}, masks cover {ctx.metrics['mask_object_share_mean']:.0%} of the object); "
-            f"sheet with {len(stimuli)} stimuli")
+            f"{ctx.metrics['iou_candidate_mean']:.3f}, masks cover {ctx.metrics['mask_object_share_mean']:.0%} "
+            f"of the object); sheet with {len(stimuli)} stimuli")
 
 
 def segment_images(shard) -> dict:
@@ -77,9 +78,7 @@ def write_masks(ctx, masks, ious) -> None:
 
     (ctx.out / layout.MASKS).parent.mkdir(parents=True, exist_ok=True)
     np.save(ctx.out / layout.MASKS, masks)
-    types = {"string": pa.string(), "int32": pa.int32(), "float32": pa.float32()}
-    schema = pa.schema([(k, types[t]) for k, t in layout.IOU_COLUMNS.items()])
-    pq.write_table(pa.Table.from_pylist(ious, schema=schema), ctx.out / layout.IOU_TABLE)
+    pq.write_table(pa.Table.from_pylist(ious, schema=arrow_schema(layout.IOU_COLUMNS)), ctx.out / layout.IOU_TABLE)
 
 
 # metric name -> column of the IoU table, averaged per action and overall

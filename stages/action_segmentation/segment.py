@@ -40,6 +40,9 @@ def action_maps(saliency: np.ndarray, fg: np.ndarray, blur: int) -> np.ndarray:
     return np.where(peak[:, None, None] > 0, blurred / np.maximum(peak, 1e-12)[:, None, None], 0.0)
 
 
+GRABCUT_SEED = 0
+
+
 def grabcut(rgb: np.ndarray, fg: np.ndarray, score: np.ndarray, candidate: float, sure: float,
             iterations: int) -> np.ndarray:
     """(S, S) bool: GrabCut from sure (> sure), probable (> candidate) foreground, the rest of the
@@ -53,6 +56,9 @@ def grabcut(rgb: np.ndarray, fg: np.ndarray, score: np.ndarray, candidate: float
     if not np.any(init == cv2.GC_FGD) and not np.any(init == cv2.GC_PR_FGD):
         return np.zeros(fg.shape, bool)
     bgd, fgd = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    # GrabCut's k-means draws from OpenCV's process-wide RNG: without a reset a mask depended on what
+    # the worker segmented before it (measured: mean IoU 0.446 vs 0.449 on the same inputs)
+    cv2.setRNGSeed(GRABCUT_SEED)
     cv2.grabCut(np.ascontiguousarray(rgb[..., ::-1]), init, None, bgd, fgd, iterations, cv2.GC_INIT_WITH_MASK)
     return (init == cv2.GC_FGD) | (init == cv2.GC_PR_FGD)
 

@@ -10,7 +10,9 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import errors
 from schemas import images as layout
+from schemas.outputs import arrow_schema
 
 VERDICT_FIELDS = ("stimulus_id", "annotator", "action", "created_at")
 CHANCE = 1 / len(layout.HAND_ACTIONS)
@@ -93,14 +95,15 @@ def write_sheet(ctx, views, preds, masks, size: int) -> list[dict]:
         writer.writerow(VERDICT_FIELDS)
         writer.writerows([s["stimulus_id"], "", "", ""] for s in stimuli)
     columns = {k: [s[k] for s in stimuli] for k in layout.STIMULUS_COLUMNS}
-    pq.write_table(pa.table(columns, schema=pa.schema([(k, pa.string()) for k in layout.STIMULUS_COLUMNS])),
-                   ctx.out / layout.STIMULI_TABLE)
+    pq.write_table(pa.table(columns, schema=arrow_schema(layout.STIMULUS_COLUMNS)), ctx.out / layout.STIMULI_TABLE)
     return stimuli
 
 
-SHEET_PAGE = """<!doctype html><html><head><meta charset="utf-8"><title>Hand-action segmentation: human evaluation</title>
+SHEET_PAGE = """<!doctype html><html><head><meta charset="utf-8">\
+<title>Hand-action segmentation: human evaluation</title>
 <style>body{font-family:sans-serif;margin:20px}.card{display:inline-block;margin:8px;padding:8px;border:1px solid #ccc;
-width:240px;vertical-align:top;font-size:13px}img{border:1px solid #eee}textarea{width:100%;height:120px}</style></head><body>
+width:240px;vertical-align:top;font-size:13px}img{border:1px solid #eee}\
+textarea{width:100%;height:120px}</style></head><body>
 <h2>Which hand action suits the highlighted region? ({n} stimuli)</h2>
 <p>Each stimulus shows an object (top) and a highlighted region of it (bottom). Pick the one action among
 pinch, clench, poke and palm that suits the highlighted region best. Some stimuli ask you to pick a given action.</p>
@@ -114,14 +117,7 @@ document.getElementById('out').value=rows.join('\\n');}</script></body></html>
 """
 
 
-def reviews_folder(path: str) -> Path:
-    """The verdicts folder; a relative path is relative to the repository, as the engine hashes it."""
-    from pipeline.registry import REPO_ROOT
-
-    return Path(path) if Path(path).is_absolute() else REPO_ROOT / path
-
-
-class VerdictError(ValueError):
+class VerdictError(errors.VerdictError):
     pass
 
 
@@ -154,8 +150,9 @@ def score_verdicts(ctx, stimuli: list[dict]) -> dict:
     from scipy import stats
 
     by_id = {s["stimulus_id"]: s for s in stimuli}
-    verdicts = read_verdicts(reviews_folder(ctx.params.reviews), by_id)
-    m = {"sheet_stimuli": sum(not s["catch_action"] for s in stimuli), "sheet_catch_trials": sum(bool(s["catch_action"]) for s in stimuli),
+    verdicts = read_verdicts(ctx.inputs["reviews"], by_id)
+    m = {"sheet_stimuli": sum(not s["catch_action"] for s in stimuli),
+         "sheet_catch_trials": sum(bool(s["catch_action"]) for s in stimuli),
          "human_eval_verdicts": len(verdicts)}
     if not verdicts:
         return m

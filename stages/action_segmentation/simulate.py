@@ -26,11 +26,12 @@ def artifact(store: Path, stage: str, key: str) -> Path:
 
 
 def simulate(store: Path, profile: str, annotators: int, careless_share: float, seed: int) -> tuple[list[dict], Path]:
-    from stages.action_segmentation.sheet import reviews_folder
+    from pipeline.registry import resolve_input
 
     current = store / "action_segmentation" / "current.json"
     if not current.exists():
-        raise SystemExit(f"simulate: {current} not found: run `graspline run action_segmentation --profile {profile}` first")
+        raise SystemExit(f"simulate: {current} not found: "
+                         f"run `graspline run action_segmentation --profile {profile}` first")
     key = json.loads(current.read_text()).get(profile)
     if key is None:
         raise SystemExit(f"simulate: no action_segmentation artifact for profile {profile!r} in {store}")
@@ -38,10 +39,12 @@ def simulate(store: Path, profile: str, annotators: int, careless_share: float, 
     manifest = json.loads((seg / "manifest.json").read_text())
     render = artifact(store, "render_views", manifest["components"]["upstream"]["render_views"])
     affordance = artifact(store, "action_affordance", manifest["components"]["upstream"]["action_affordance"])
-    return verdicts(seg, render, affordance, annotators, careless_share, seed), reviews_folder(manifest["params"]["reviews"])
+    rows = verdicts(seg, render, affordance, annotators, careless_share, seed)
+    return rows, resolve_input(manifest["params"]["reviews"])
 
 
-def verdicts(seg: Path, render: Path, affordance: Path, annotators: int, careless_share: float, seed: int) -> list[dict]:
+def verdicts(seg: Path, render: Path, affordance: Path, annotators: int, careless_share: float,
+             seed: int) -> list[dict]:
     """Simulated verdict rows on the sheet of the action_segmentation artifact at `seg`."""
     import pyarrow.parquet as pq
 
@@ -60,7 +63,8 @@ def verdicts(seg: Path, render: Path, affordance: Path, annotators: int, careles
     careless = rng.uniform(size=annotators) < careless_share
     rows = []
     for s in stimuli:
-        shown = layout.unpack_masks(masks[pred_row[s["image_id"]]], size)[layout.HAND_ACTIONS.index(s["predicted_action"])]
+        action = layout.HAND_ACTIONS.index(s["predicted_action"])
+        shown = layout.unpack_masks(masks[pred_row[s["image_id"]]], size)[action]
         view = views[view_row[s["image_id"]]]
         truth = true_masks(np.asarray(part_masks[view_row[s["image_id"]]]), parts, view["object_id"])
         cover = np.array([(shown & t).sum() for t in truth]) / max(int(shown.sum()), 1)  # (4,)

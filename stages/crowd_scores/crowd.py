@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import errors
 from schemas import images as layout
 
 
@@ -62,14 +63,15 @@ def simulate(views, latent: np.ndarray, p, rng: np.random.Generator):
                 fam = familiar[i] + familiar_bias[w] + rng.normal(0, p.measurement_sd, 4)
             for a, action in enumerate(layout.HAND_ACTIONS):
                 ratings.append({"worker_id": f"w{w:04d}", "image_id": view["image_id"], "action": action,
-                                "score": float(np.clip(scores[a], 0, 100)), "familiarity": float(np.clip(fam[a], 0, 100))})
+                                "score": float(np.clip(scores[a], 0, 100)),
+                                "familiarity": float(np.clip(fam[a], 0, 100))})
     fail = np.where(careless, p.careless_catch_fail, p.careful_catch_fail)
     failed = rng.binomial(p.catch_questions, fail)
     catch = {f"w{w:04d}": (int(failed[w]), p.catch_questions) for w in range(n_workers)}
     return ratings, catch
 
 
-class CrowdFileError(ValueError):
+class CrowdFileError(errors.DatasetError):
     pass
 
 

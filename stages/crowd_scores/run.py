@@ -1,11 +1,10 @@
 """crowd_scores: ratings from a (simulated or real) crowd, catch-question filtering, means per image."""
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 
 from schemas import images as layout
+from schemas.outputs import arrow_schema
 from stages.crowd_scores import crowd
 
 
@@ -23,10 +22,7 @@ def run(ctx):
         ratings, catch = crowd.simulate(views, latent, p, ctx.rng("crowd"))
         ctx.log(f"simulated {len(catch)} annotators for {len(views)} images")
     else:
-        from pipeline.registry import REPO_ROOT
-
-        folder = Path(p.crowd) if Path(p.crowd).is_absolute() else REPO_ROOT / p.crowd  # as the engine hashes it
-        ratings, catch = crowd.read_folder(folder, {v["image_id"] for v in views})
+        ratings, catch = crowd.read_folder(ctx.inputs["annotations"], {v["image_id"] for v in views})
         ctx.log(f"read {len(ratings)} ratings by {len({r['worker_id'] for r in ratings})} annotators from {p.crowd}")
     workers = sorted({r["worker_id"] for r in ratings} | set(catch))
     failed = {w: catch.get(w, (0, 0)) for w in workers}
@@ -35,7 +31,8 @@ def run(ctx):
     scores = image_means(views, ratings, p.crowd)
     write(ctx, views, scores, ratings, workers, failed, kept, latent)
     ctx.metrics.update(metrics(views, scores, ratings, workers, kept))
-    ctx.log(f"kept {len(kept)} of {len(workers)} annotators; {ctx.metrics['ratings_per_image_mean']:.1f} ratings per image")
+    ctx.log(f"kept {len(kept)} of {len(workers)} annotators; "
+            f"{ctx.metrics['ratings_per_image_mean']:.1f} ratings per image")
 
 
 def image_means(views, ratings, source: str) -> list[dict]:
@@ -66,7 +63,7 @@ def write(ctx, views, scores, ratings, workers, failed, kept, latent) -> None:
     if latent is not None:
         rows = [{"image_id": v["image_id"], **{a: float(latent[i, k]) for k, a in enumerate(layout.HAND_ACTIONS)}}
                 for i, v in enumerate(views)]
-        _table(ctx.out / layout.SEALED_LATENT, rows, {"image_id": "string", **{a: "float32" for a in layout.HAND_ACTIONS}})
+        _table(ctx.out / layout.SEALED_LATENT, rows, layout.LATENT_COLUMNS)
 
 
 def metrics(views, scores, ratings, workers, kept) -> dict:
@@ -94,6 +91,5 @@ def _table(path, rows, columns) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    types = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(rows, schema=pa.schema([(k, types[t]) for k, t in columns.items()])), path)
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(columns)), path)

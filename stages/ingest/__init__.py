@@ -1,5 +1,6 @@
 """ingest: objects and hand–object samples, from the synthetic world or a dataset."""
 from pipeline import Stage
+from schemas import ingest as layout
 from stages.ingest import sources
 from stages.ingest.params import IngestParams
 
@@ -9,5 +10,7 @@ STAGE = Stage(
     run="stages.ingest.run:run",
     inputs=sources.inputs,
     key_params=sources.key_params,
+    sharded=True,
+    outputs=layout.OUTPUTS,
     doc=__doc__,
 )

@@ -6,6 +6,7 @@ import json
 import numpy as np
 
 from schemas import ingest as layout
+from schemas.outputs import arrow_schema
 from schemas.taxonomy import AFFORDANCES, CATEGORIES
 from stages.ingest import world
 
@@ -51,7 +52,8 @@ def write_objects(ctx, results) -> list[dict]:
     for name, key in ((layout.OBJECT_POINTS, "points"), (layout.OBJECT_NORMALS, "normals"),
                       (layout.OBJECT_PART_INDEX, "part_index"), (layout.OBJECT_POINT_LABEL, "point_label")):
         np.save(ctx.out / name, np.stack([r[key] for r in results]))
-    pq.write_table(pa.Table.from_pylist(rows, schema=_schema(layout.OBJECT_COLUMNS)), ctx.out / layout.OBJECTS_TABLE)
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(layout.OBJECT_COLUMNS)),
+                   ctx.out / layout.OBJECTS_TABLE)
     return rows
 
 
@@ -71,8 +73,9 @@ def write_samples(ctx, results) -> list[dict]:
                 truth.append({"sample_id": s["sample_id"], "label": label})
                 label = layout.UNLABELLED
             rows.append({**s, "label": label, "shard": shard, "row": i})
-    pq.write_table(pa.Table.from_pylist(rows, schema=_schema(layout.SAMPLE_COLUMNS)), ctx.out / layout.SAMPLES_TABLE)
-    pq.write_table(pa.Table.from_pylist(truth, schema=pa.schema([("sample_id", pa.string()), ("label", pa.int16())])),
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(layout.SAMPLE_COLUMNS)),
+                   ctx.out / layout.SAMPLES_TABLE)
+    pq.write_table(pa.Table.from_pylist(truth, schema=arrow_schema(layout.TRUTH_COLUMNS)),
                    ctx.out / layout.SEALED_TRUTH)
     for row, t in zip((r for r in rows if r["pool"] == "unlabelled"), truth):
         row["true_label"] = t["label"]   # for previews and metrics in this process only
@@ -111,10 +114,3 @@ def write_previews(ctx, results, samples) -> None:
     if images:
         Image.fromarray(contact_sheet(images, labels, columns=8)).save(folder / "contact-sheet.png")
     ctx.log(f"previews: {len(images)} renders of {len(by_combo)} (category, class) pairs")
-
-
-def _schema(columns: dict[str, str]):
-    import pyarrow as pa
-
-    types = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
-    return pa.schema([(name, types[kind]) for name, kind in columns.items()])

@@ -12,9 +12,10 @@ spread). Each is built in three steps:
     E = w_c E_contact + w_p (E_pen_hand + E_pen_object + E_pen_self) + w_q E_prior
 
    E_contact: for each finger group the action needs, min over its pad points of (distance to the
-   target part's points + |object SDF|): the pad nearest the part, on the surface; E_pen_hand: depth of hand surface points inside the object
-   (its SDF grid); E_pen_object: depth of object points inside the hand's collision primitives;
-   E_pen_self: the hand's self-penetration (hoi.shadowhand.self_collision);
+   target part's points + |object SDF|): the pad nearest the part, on the surface; E_pen_hand: depth
+   of hand surface points inside the object (its SDF grid); E_pen_object: depth of object points
+   inside the hand's collision primitives; E_pen_self: the hand's self-penetration
+   (hoi.shadowhand.self_collision);
    E_prior: squared distance of the joints to the closed shape. Joint limits and the J1/J0 tendon
    coupling hold by construction (`ShadowHand.expand`).
 
@@ -41,8 +42,19 @@ import torch
 from hoi import metrics
 from hoi.shadowhand import ShadowHand, collision
 from hoi.shadowhand.rotations import matrix_to_rot6d, rot6d_to_matrix
-from schemas.taxonomy import (HANDLE_GRASP, HOLDING_ACTIONS, HOOK_ACTIONS, LEVER, LIFT, NULL, PRESS, PULL, SUPPORT,
-                              TWIST, WRAP_GRASP)
+from schemas.taxonomy import (
+    HANDLE_GRASP,
+    HOLDING_ACTIONS,
+    HOOK_ACTIONS,
+    LEVER,
+    LIFT,
+    NULL,
+    PRESS,
+    PULL,
+    SUPPORT,
+    TWIST,
+    WRAP_GRASP,
+)
 
 # Pad-point groups, by the links they lie on.
 FINGER_LINKS = {
@@ -269,7 +281,8 @@ class GraspSynthesizer:
                      self.pad_normal, self.finger_axis)
         q_open, q_closed = self.joints(shape.open), self.joints(shape.closed)
         rest = self.hand.forward_kinematics(torch.zeros(1, 3), torch.eye(3)[None], q_open[None])
-        anchor_local = self.hand.surface_points(rest)[0, self.group_points[self.group_names.index(shape.anchor)]].mean(0)
+        anchor_points = self.group_points[self.group_names.index(shape.anchor)]
+        anchor_local = self.hand.surface_points(rest)[0, anchor_points].mean(0)
         anchor_local = anchor_local + shift * self.finger_axis
         anchor = torch.tensor(x + n * shape.standoff_m, dtype=torch.float32)
         trans = anchor - rot @ anchor_local
@@ -281,9 +294,10 @@ class GraspSynthesizer:
     # -- closing --------------------------------------------------------------------------------------
 
     def close(self, c: Candidates) -> None:
-        """Fit the open hand where its collision geometry clears the object (`_fit`), then auto-grasp: each closing finger moves from open towards closed, whole until any of its
-        links comes within TOUCH_M of the object, then with its knuckle (MCP) frozen until the middle
-        or distal phalanx does. Updates c.trans, c.rot6d and c.q_reduced in place."""
+        """Fit the open hand where its collision geometry clears the object (`_fit`), then auto-grasp:
+        each closing finger moves from open towards closed, whole until any of its links comes within
+        TOUCH_M of the object, then with its knuckle (MCP) frozen until the middle or distal phalanx
+        does. Updates c.trans, c.rot6d and c.q_reduced in place."""
         h = self.hand
         self._fit(c)
         closes = {f: torch.tensor([f in ACTION_SHAPES[a].closing for a in c.action]) for f in CHAINS}
@@ -328,7 +342,8 @@ class GraspSynthesizer:
         free = clear > TOUCH_M
         touching = free & (gap < CONTACT_M - 0.002)
         score = torch.where(touching, -spread, gap)
-        score = torch.where(free & (touching == touching.any(1, keepdim=True)), score, torch.full_like(score, float("inf")))
+        score = torch.where(free & (touching == touching.any(1, keepdim=True)), score,
+                            torch.full_like(score, float("inf")))
         best = self._free_of_self_collision(c, rows, q, score)
         found = torch.isfinite(score[torch.arange(B), best])
         q = q.clone()
@@ -362,7 +377,7 @@ class GraspSynthesizer:
         approach by the least of FIT_OFFSETS_M, to the pose whose collision geometry clears the object
         most. Rolling comes first so that the anchor keeps its contact; wrapping hands may only turn
         half-way (their fingers must stay across the part's axis). Updates c.trans and c.rot6d."""
-        B, R, O = len(c.action), FIT_ROLLS, len(FIT_OFFSETS_M)
+        B, R, n_offsets = len(c.action), FIT_ROLLS, len(FIT_OFFSETS_M)
         angle = torch.arange(R) * (2 * np.pi / R)                                      # (R,)
         wrap = torch.tensor([ACTION_SHAPES[a].wrap_axis for a in c.action])
         allowed = ~wrap[:, None] | (torch.arange(R) % (R // 2) == 0)[None]             # (B, R)
@@ -370,14 +385,14 @@ class GraspSynthesizer:
         rot = spin @ rot6d_to_matrix(c.rot6d)[:, None]                                # (B, R, 3, 3)
         trans = c.anchor[:, None] + (spin @ (c.trans - c.anchor)[:, None, :, None])[..., 0]    # (B, R, 3)
         offsets = torch.tensor(FIT_OFFSETS_M)
-        trans = trans[:, :, None] + offsets[None, None, :, None] * c.approach[:, None, None]   # (B, R, O, 3)
-        rot = rot[:, :, None].expand(B, R, O, 3, 3)
-        q = c.q_open[:, None, None].expand(B, R, O, -1)
-        clear = self._clearance(trans.reshape(-1, 3), rot.reshape(-1, 3, 3), q.reshape(B * R * O, -1),
-                                every=4).amin(1).view(B, R, O)
+        trans = trans[:, :, None] + offsets[None, None, :, None] * c.approach[:, None, None]   # (B, R, n_offsets, 3)
+        rot = rot[:, :, None].expand(B, R, n_offsets, 3, 3)
+        q = c.q_open[:, None, None].expand(B, R, n_offsets, -1)
+        clear = self._clearance(trans.reshape(-1, 3), rot.reshape(-1, 3, 3), q.reshape(B * R * n_offsets, -1),
+                                every=4).amin(1).view(B, R, n_offsets)
         clear = torch.where(allowed[:, :, None], clear, torch.full_like(clear, -np.inf))
-        ok = (clear > -FIT_DEPTH_M).any(1)                                             # (B, O)
-        first = torch.where(ok.any(1), ok.float().argmax(1), torch.full((B,), O - 1))
+        ok = (clear > -FIT_DEPTH_M).any(1)                                             # (B, n_offsets)
+        first = torch.where(ok.any(1), ok.float().argmax(1), torch.full((B,), n_offsets - 1))
         roll = clear[torch.arange(B), :, first].argmax(1)
         c.trans = trans[torch.arange(B), roll, first]
         c.rot6d = matrix_to_rot6d(rot[torch.arange(B), roll, first])

@@ -160,7 +160,7 @@ def _no_grasps(synth, count: int, rng) -> list[dict]:
     """Hands near the object without touching it: palm towards a random surface point, 2–6 cm off."""
     import torch
 
-    from stages.ingest.synthesis import ACTION_SHAPES, _frame, fingers
+    from stages.ingest.synthesis import _frame, fingers
 
     out, tries = [], 0
     while len(out) < count and tries < 20 * count:
@@ -171,7 +171,8 @@ def _no_grasps(synth, count: int, rng) -> list[dict]:
         rot = _frame(torch.tensor(-n), torch.tensor(u / np.linalg.norm(u), dtype=torch.float32),
                      synth.pad_normal, synth.finger_axis).float()
         q = synth.joints(fingers(*rng.uniform(0.0, 0.6, 2)))
-        trans = torch.tensor(x + n * rng.uniform(0.04, 0.09), dtype=torch.float32) - rot @ torch.tensor([0.0, -0.01, 0.04])
+        trans = (torch.tensor(x + n * rng.uniform(0.04, 0.09), dtype=torch.float32)
+                 - rot @ torch.tensor([0.0, -0.01, 0.04]))
         poses = synth.hand.forward_kinematics(trans[None], rot[None], q[None])
         clearance = synth.sdf.signed_distance(synth.hand.surface_points(poses)[0].numpy()).min()
         if NO_GRASP_CLEARANCE_M[0] <= clearance <= NO_GRASP_CLEARANCE_M[1]:
@@ -192,7 +193,8 @@ def _add_pose_noise(hand, iterates: list[dict], sigma_mm: float, rng) -> list[di
     shift = torch.tensor(rng.normal(0, sigma_mm / 1000, (B, 3)), dtype=torch.float32)
     turn = axis_angle_to_matrix(torch.tensor(rng.normal(0, np.radians(sigma_mm / 2), (B, 3)), dtype=torch.float32))
     bend = torch.tensor(rng.normal(0, 0.03 * sigma_mm, (B, J)), dtype=torch.float32)
-    return [{**g, "trans": g["trans"] + shift, "rot": turn @ g["rot"], "q": hand.couple(g["q"] + bend)} for g in iterates]
+    return [{**g, "trans": g["trans"] + shift, "rot": turn @ g["rot"], "q": hand.couple(g["q"] + bend)}
+            for g in iterates]
 
 
 def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen, tried) -> dict:
@@ -202,7 +204,8 @@ def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen
     if n:
         with torch.no_grad():
             poses = hand.forward_kinematics(torch.stack([s["trans"] for s in chosen]),
-                                            torch.stack([s["rot"] for s in chosen]), torch.stack([s["q"] for s in chosen]))
+                                            torch.stack([s["rot"] for s in chosen]),
+                                            torch.stack([s["q"] for s in chosen]))
             hand_points = hand.surface_points(poses).numpy().astype(np.float32)
             keypoints = hand.keypoints(poses).numpy().astype(np.float32)
     else:
@@ -214,7 +217,8 @@ def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen
         samples.append({
             "sample_id": f"{spec['object_id']}-{i:03d}", "object_id": spec["object_id"], "category": spec["category"],
             "pool": spec["pool"], "split": spec["split"], "hand_model": "shadowhand", "label": int(s["label"]),
-            "target_part": "" if isinstance(part, str) else "+".join(instance.parts[j].name for j in np.atleast_1d(part)),
+            "target_part": ("" if isinstance(part, str)
+                            else "+".join(instance.parts[j].name for j in np.atleast_1d(part))),
             "hand_pose_json": json.dumps({"root_trans": s["trans"].tolist(), "root_rot": s["rot"].reshape(-1).tolist(),
                                           "q": s["q"].tolist()}),
             "sim_displacement_cm": s["sim_displacement_cm"], "penetration_volume_cm3": s["penetration_volume_cm3"],
@@ -230,7 +234,8 @@ def _pack(spec, instance, points, normals, part_index, point_label, hand, chosen
         "mesh_faces": np.asarray(instance.mesh.faces, dtype=np.int64),
         "points": points, "normals": normals, "part_index": part_index, "point_label": point_label,
         "hand_points": hand_points, "keypoints": keypoints, "samples": samples,
-        "tried": dict(Counter(AFFORDANCES[t.action] for t in tried)), "accepted": dict(accepted), "rejected": dict(rejected),
+        "tried": dict(Counter(AFFORDANCES[t.action] for t in tried)), "accepted": dict(accepted),
+        "rejected": dict(rejected),
     }
 
 
@@ -241,7 +246,10 @@ def metrics(objects: list[dict], samples: list[dict], results: list[dict], seed:
     out: dict[str, float] = {"objects": len(objects), "samples": len(samples),
                              "samples_labelled": sum(s["pool"] == "labelled" for s in samples),
                              "samples_unlabelled": sum(s["pool"] == "unlabelled" for s in samples)}
-    label = lambda s: s.get("true_label", s["label"])
+
+    def label(s):
+        return s.get("true_label", s["label"])
+
     for (category, cls), n in sorted(Counter((s["category"], label(s)) for s in samples).items()):
         out[f"count_{category}_{AFFORDANCES[cls]}"] = n
     tried, accepted, rejected = Counter(), Counter(), Counter()
@@ -261,10 +269,12 @@ def metrics(objects: list[dict], samples: list[dict], results: list[dict], seed:
                    held_6dir_share_of_holding=float(np.mean([s["held_6dir"] for s in holding])))
     if hooks:
         d = np.array([s["sim_displacement_cm"] for s in hooks])
-        out.update(hook_displacement_median_cm=float(np.median(d)), hook_displacement_p90_cm=float(np.percentile(d, 90)))
+        out.update(hook_displacement_median_cm=float(np.median(d)),
+                   hook_displacement_p90_cm=float(np.percentile(d, 90)))
     if grasps:
         v = np.array([s["penetration_volume_cm3"] for s in grasps])
-        out.update(penetration_volume_median_cm3=float(np.median(v)), penetration_volume_p90_cm3=float(np.percentile(v, 90)))
+        out.update(penetration_volume_median_cm3=float(np.median(v)),
+                   penetration_volume_p90_cm3=float(np.percentile(v, 90)))
     for cls in sorted({label(s) for s in samples}):
         members = [s for s in samples if label(s) == cls]
         out[f"contact_ratio_{AFFORDANCES[cls]}"] = float(np.mean([s["contact"] for s in members]))

@@ -14,7 +14,8 @@ from pipeline.shards import stable_int
 from schemas.instructions import EMBEDDING_DIM
 
 
-def encode(texts: list[str], encoder: str, max_tokens: int, batch_size: int, log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def encode(texts: list[str], encoder: str, max_tokens: int, batch_size: int,
+           log) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(sentence (n, 384) float32, tokens (n, max_tokens, 384) float16, mask (n, max_tokens) bool)."""
     embed = _minilm_batches if encoder == "minilm" else _hashing_batches
     n = len(texts)

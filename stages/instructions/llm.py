@@ -26,7 +26,8 @@ MEANINGS = {
     "Lift": "lift the object or the part up", "Wrap-grasp": "wrap the whole hand around the part",
     "Twist": "twist or turn the part", "Support": "support the object from below with the palm",
     "Pull": "pull the part towards you", "Lever": "move the part like a lever",
-    "Null": "touch the part without grasping or using it", "No-grasp": "keep the hand near the object without touching it",
+    "Null": "touch the part without grasping or using it",
+    "No-grasp": "keep the hand near the object without touching it",
 }
 
 
@@ -44,7 +45,8 @@ def prompt(label: int, category: str, part: str, n: int) -> str:
     where = "" if label == NO_GRASP else f" Part: {templates.part_name(part)}."
     return (f"Object: {templates.object_name(category)}.{where} Action: {action} ({MEANINGS[action]}).\n"
             f"Write {n} different one-sentence instructions for this action on this object. Each must name the "
-            f"{templates.object_name(category)}" + ("" if label in (NULL, NO_GRASP) else " and say what to do with the hand")
+            f"{templates.object_name(category)}"
+            + ("" if label in (NULL, NO_GRASP) else " and say what to do with the hand")
             + ", in varied wording, like \"Grip the handle of the mug.\" or \"Twist the bottle to open it.\"")
 
 
@@ -54,7 +56,8 @@ class ChatClient:
     def __init__(self, url: str, model: str, cache: Path, timeout_s: float = 60.0, retries: int = 2,
                  backoff_s: float = 0.5, log=print):
         self.endpoint = url.rstrip("/") + ("" if url.rstrip("/").endswith("/chat/completions") else "/chat/completions")
-        self.model, self.cache, self.timeout_s, self.retries, self.backoff_s = model, Path(cache), timeout_s, retries, backoff_s
+        self.model, self.cache, self.timeout_s = model, Path(cache), timeout_s
+        self.retries, self.backoff_s = retries, backoff_s
         self.log = log
         self.cache.mkdir(parents=True, exist_ok=True)
         self.requests = 0
@@ -99,7 +102,7 @@ class ChatClient:
                 raw = response.read()
         except urllib.error.HTTPError as e:
             raise LLMError("http", f"HTTP {e.code} from {self.endpoint}", retryable=e.code >= 500) from None
-        except (socket.timeout, TimeoutError) as e:
+        except (socket.timeout, TimeoutError):
             raise LLMError("timeout", f"no reply from {self.endpoint} in {self.timeout_s} s") from None
         except urllib.error.URLError as e:
             reason = "timeout" if isinstance(e.reason, (socket.timeout, TimeoutError)) else "connection"

@@ -9,6 +9,7 @@ import numpy as np
 
 from schemas import ingest as ingest_layout
 from schemas import instructions as layout
+from schemas.outputs import arrow_schema
 from schemas.pseudo_label import read_labels
 from schemas.taxonomy import AFFORDANCES, NO_GRASP, NULL
 from stages.instructions import embed, llm, templates
@@ -33,7 +34,8 @@ def run(ctx):
     sentence, tokens, mask = embed.encode(texts, p.encoder, p.max_tokens, p.batch_size, ctx.log)
     embed_s = time.perf_counter() - t0
     write(ctx, rows, texts, sentence, tokens, mask)
-    ctx.metrics.update(metrics(rows, texts, mask, samples, classed, writer, embed_s))
+    ctx.metrics.update(metrics(rows, texts, mask, samples, classed, writer))
+    ctx.timings.update(embed_seconds=embed_s, embed_sentences_per_s=len(texts) / max(embed_s, 1e-9))
     ctx.log(f"{len(rows)} instructions ({len(texts)} distinct) for {len(classed)} samples; "
             f"embedded with {p.encoder} in {embed_s:.1f} s")
 
@@ -113,7 +115,8 @@ class Writer:
         if self.client is None:
             return templates.write(label, category, part, n, rng), ["template"] * n
         candidates = self.llm_candidates(label, category, part)
-        picked = [candidates[int(i)] for i in rng.permutation(len(candidates))[:n]] if isinstance(candidates, list) else []
+        picked = ([candidates[int(i)] for i in rng.permutation(len(candidates))[:n]]
+                  if isinstance(candidates, list) else [])
         from_llm = len(picked)
         if from_llm < n:
             reason = candidates if isinstance(candidates, str) else "too_few_valid"
@@ -157,18 +160,20 @@ def write(ctx, rows, texts, sentence, tokens, mask) -> None:
 
     for rel in (layout.INSTRUCTIONS_TABLE, layout.TEXTS_TABLE, layout.SENTENCE_EMBEDDINGS):
         (ctx.out / rel).parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(rows, schema=_schema(layout.INSTRUCTION_COLUMNS)), ctx.out / layout.INSTRUCTIONS_TABLE)
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(layout.INSTRUCTION_COLUMNS)),
+                   ctx.out / layout.INSTRUCTIONS_TABLE)
     pq.write_table(pa.Table.from_pylist([{"text": t, "n_tokens": int(m.sum())} for t, m in zip(texts, mask)],
-                                        schema=_schema(layout.TEXT_COLUMNS)), ctx.out / layout.TEXTS_TABLE)
+                                        schema=arrow_schema(layout.TEXT_COLUMNS)), ctx.out / layout.TEXTS_TABLE)
     np.save(ctx.out / layout.SENTENCE_EMBEDDINGS, sentence)
     np.save(ctx.out / layout.TOKEN_EMBEDDINGS, tokens)
     np.save(ctx.out / layout.TOKEN_MASK, mask)
 
 
-def metrics(rows, texts, mask, samples, classed, writer, embed_s) -> dict[str, float]:
-    m = {"samples": len(samples), "samples_with_class": len(classed), "samples_without_class": len(samples) - len(classed),
-         "instructions": len(rows), "distinct_texts": len(texts), "embed_seconds": embed_s,
-         "embed_sentences_per_s": len(texts) / max(embed_s, 1e-9), "tokens_per_text_max": int(mask.sum(1).max(initial=0)),
+def metrics(rows, texts, mask, samples, classed, writer) -> dict[str, float]:
+    m = {"samples": len(samples), "samples_with_class": len(classed),
+         "samples_without_class": len(samples) - len(classed),
+         "instructions": len(rows), "distinct_texts": len(texts),
+         "tokens_per_text_max": int(mask.sum(1).max(initial=0)),
          "instructions_class_not_afforded_by_object": writer.not_afforded}
     for label in sorted({r["label"] for r in rows}):
         mine = [r for r in rows if r["label"] == label]
@@ -182,10 +187,3 @@ def metrics(rows, texts, mask, samples, classed, writer, embed_s) -> dict[str, f
         m["llm_requests"] = writer.client.requests
         m["llm_cache_hits"] = writer.client.cache_hits
     return m
-
-
-def _schema(columns: dict[str, str]):
-    import pyarrow as pa
-
-    types = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
-    return pa.schema([(name, types[kind]) for name, kind in columns.items()])

@@ -9,8 +9,7 @@ from __future__ import annotations
 
 import re
 
-from schemas.taxonomy import (HANDLE_GRASP, LEVER, LIFT, NO_GRASP, NULL, PRESS, PULL, SUPPORT, TWIST,
-                              WRAP_GRASP)
+from schemas.taxonomy import HANDLE_GRASP, LEVER, LIFT, NO_GRASP, NULL, PRESS, PULL, SUPPORT, TWIST, WRAP_GRASP
 
 OBJECT_NAMES: dict[str, str] = {
     "bag": "bag", "bottle": "bottle", "dispenser": "soap dispenser", "earphone": "headset", "faucet": "faucet",

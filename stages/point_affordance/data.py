@@ -132,7 +132,11 @@ def batch(objects: Objects, embeddings, rows: list[dict], xyz=None, repeats: int
     sentence, tokens, mask = embeddings
     o = np.array([r["object_row"] for r in rows[::repeats]])
     t = np.array([r["text_row"] for r in rows])
-    as_t = lambda a, dtype=None: torch.from_numpy(np.ascontiguousarray(a)).to(dtype) if dtype else torch.from_numpy(np.ascontiguousarray(a))
+
+    def as_t(a, dtype=None):
+        tensor = torch.from_numpy(np.ascontiguousarray(a))
+        return tensor.to(dtype) if dtype else tensor
+
     return dict(xyz=as_t(objects.xyz[o] if xyz is None else xyz), normals=as_t(objects.normals[o]),
                 centres=as_t(objects.centres[o]), groups=as_t(objects.groups[o]), nearest=as_t(objects.nearest[o]),
                 weights=as_t(objects.weights[o]), tokens=as_t(np.asarray(tokens[t]), torch.float32),

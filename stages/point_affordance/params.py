@@ -56,8 +56,8 @@ class PointAffordanceParams:
             raise ValueError(f"batch_size ({self.batch_size}) must be a multiple of per_object ({self.per_object})")
         if self.dim % self.heads:
             raise ValueError(f"dim ({self.dim}) must be a multiple of heads ({self.heads})")
-        for name in ("dim", "groups", "group_size", "depth", "heads", "steps", "batch_size", "per_object", "train_points",
-                     "checkpoint_every", "eval_batch_size"):
+        for name in ("dim", "groups", "group_size", "depth", "heads", "steps", "batch_size", "per_object",
+                     "train_points", "checkpoint_every", "eval_batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if not 0 <= self.focal_alpha <= 1 or self.focal_gamma < 0 or self.dice_weight < 0:

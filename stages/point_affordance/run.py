@@ -2,23 +2,19 @@
 evaluate on unseen instances (test split) per category and per action, probe with wrong instructions."""
 from __future__ import annotations
 
-import json
 import time
 
 import numpy as np
 
 from schemas import point_affordance as layout
 from schemas.instructions import read_embeddings, read_instructions
+from schemas.outputs import arrow_schema
 from schemas.taxonomy import ACTIONS, AFFORDANCES
 from stages.point_affordance import data, scores
 
 
 def run(ctx):
-    import torch
-
     p = ctx.params
-    if p.threads:
-        torch.set_num_threads(p.threads)
     instructions_path = ctx.upstream["instructions"].path
     ctx.log("cutting objects into patches")
     objects = data.load_objects(ctx.upstream["ingest"].path, p.groups, p.group_size, ctx.log)
@@ -27,7 +23,8 @@ def run(ctx):
     gt = data.ground_truth(objects, rows) if rows else np.zeros((0, objects.xyz.shape[1]), np.float32)
     train_idx = [i for i, r in enumerate(rows) if r["split"] == "train"]
     if not train_idx:
-        raise ValueError(f"{instructions_path}: no instruction of an action on a train-split object; nothing to train on")
+        raise ValueError(f"{instructions_path}: no instruction of an action on a train-split object; "
+                         "nothing to train on")
     from stages.point_affordance.train import predict, train
 
     model, stats = train(ctx, objects, embeddings, [rows[i] for i in train_idx], gt[train_idx])
@@ -35,14 +32,14 @@ def run(ctx):
     save_model(ctx, model)
     t0 = time.perf_counter()
     maps = predict(model, objects, embeddings, rows, p.eval_batch_size, ctx.log)
-    ctx.metrics["inference_ms_per_map"] = 1000 * (time.perf_counter() - t0) / max(len(rows), 1)
+    ctx.timings["inference_ms_per_map"] = 1000 * (time.perf_counter() - t0) / max(len(rows), 1)
     write_maps(ctx, rows, maps)
     items = evaluate(ctx, rows, maps, gt)
     ctx.metrics.update(robustness(ctx, model, objects, embeddings, rows, maps, gt))
     write_previews(ctx, objects, rows, maps, gt)
-    ctx.log(f"{len(rows)} maps; test: {len(items)} items, aIoU {ctx.metrics.get('test_aiou', float('nan')):.3f}, "
-            f"AUC {ctx.metrics.get('test_auc', float('nan')):.3f}, SIM {ctx.metrics.get('test_sim', float('nan')):.3f}, "
-            f"MAE {ctx.metrics.get('test_mae', float('nan')):.3f}")
+    m = {name: ctx.metrics.get(f"test_{name}", float("nan")) for name in ("aiou", "auc", "sim", "mae")}
+    ctx.log(f"{len(rows)} maps; test: {len(items)} items, aIoU {m['aiou']:.3f}, AUC {m['auc']:.3f}, "
+            f"SIM {m['sim']:.3f}, MAE {m['mae']:.3f}")
 
 
 def save_model(ctx, model) -> None:
@@ -63,7 +60,7 @@ def write_maps(ctx, rows, maps) -> None:
     (ctx.out / layout.MAPS).parent.mkdir(parents=True, exist_ok=True)
     np.save(ctx.out / layout.MAPS, maps)
     table = [{k: r[k] for k in layout.MAP_COLUMNS} for r in rows]
-    pq.write_table(pa.Table.from_pylist(table, schema=_schema(layout.MAP_COLUMNS)), ctx.out / layout.MAPS_TABLE)
+    pq.write_table(pa.Table.from_pylist(table, schema=arrow_schema(layout.MAP_COLUMNS)), ctx.out / layout.MAPS_TABLE)
 
 
 def evaluate(ctx, rows, maps, gt) -> list[dict]:
@@ -78,7 +75,7 @@ def evaluate(ctx, rows, maps, gt) -> list[dict]:
                                        "label": r["label"], **scores.score(m, g)})
     items = scored["test"]
     (ctx.out / layout.EVAL_TABLE).parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(items, schema=_schema(layout.EVAL_COLUMNS)), ctx.out / layout.EVAL_TABLE)
+    pq.write_table(pa.Table.from_pylist(items, schema=arrow_schema(layout.EVAL_COLUMNS)), ctx.out / layout.EVAL_TABLE)
     ctx.metrics.update(scores.summarise(scored["val"], "val"))
     ctx.metrics.update(scores.summarise(items, "test"))
     for category in sorted({i["category"] for i in items}):
@@ -174,10 +171,3 @@ def write_previews(ctx, objects, rows, maps, gt) -> None:
                    f"{r['object_id']}: {text_of[r['text_row']]}")
             written += 1
     ctx.log(f"previews: {written} heat maps")
-
-
-def _schema(columns: dict[str, str]):
-    import pyarrow as pa
-
-    types = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
-    return pa.schema([(name, types[kind]) for name, kind in columns.items()])

@@ -46,7 +46,13 @@ def draw(by_object: dict[int, list[int]], p, gen) -> tuple[list[int], list[int]]
     return objects, rows
 
 
+WINDOW = 50   # train_*_final: the mean over the last WINDOW steps
+
+
 def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[PointAffordanceNet, dict]:
+    """Train (resuming from the newest checkpoint); returns the model and the figures of the training
+    (train_{loss,focal,dice}_final over the last WINDOW steps, which the checkpoints carry, so a resumed
+    run reports the same). Facts of this run (the step it resumed from, seconds, steps/s) go to ctx.timings."""
     p = ctx.params
     torch.manual_seed(ctx.torch_seed("init"))
     model = build(p)
@@ -54,6 +60,7 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
     gen = torch.Generator().manual_seed(ctx.torch_seed("batches"))
     checkpoints = ctx.checkpointer("train", every=p.checkpoint_every)
     start = checkpoints.restore(model, optimiser, gen)
+    recent = [tuple(float(v) for v in x) for x in checkpoints.extra.get("recent", [])] if start else []
     progress = ctx.log.progress(p.steps, "steps", every_s=10.0)
     progress.skip(start)
     ctx.log(f"training on {len(rows)} (sample, instruction) pairs of {len({r['object_row'] for r in rows})} "
@@ -62,7 +69,7 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
     for i, r in enumerate(rows):
         by_object.setdefault(r["object_row"], []).append(i)
     model.train()
-    recent, t0 = [], time.perf_counter()
+    t0 = time.perf_counter()
     for step in range(start, p.steps):
         for group in optimiser.param_groups:
             group["lr"] = learning_rate(p, step)
@@ -79,17 +86,18 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
         optimiser.step()
-        recent = (recent + [(loss.item(), focal.item(), dice.item())])[-50:]
+        recent = (recent + [(loss.item(), focal.item(), dice.item())])[-WINDOW:]
         if checkpoints.due(step + 1) and step + 1 < p.steps:
-            checkpoints.save(step + 1, model, optimiser, gen)
+            checkpoints.save(step + 1, model, optimiser, gen, extra={"recent": [list(x) for x in recent]})
         if (step + 1) % max(1, p.steps // 10) == 0:
             mean = np.mean(recent, 0)
             ctx.log(f"step {step + 1}: loss {mean[0]:.4f} (focal {mean[1]:.4f}, dice {mean[2]:.4f})")
         progress.advance()
     seconds = time.perf_counter() - t0
     mean = np.mean(recent, 0) if recent else np.full(3, np.nan)
-    stats = {"train_seconds": seconds, "train_steps_run": p.steps - start,
-             "train_steps_per_s": (p.steps - start) / max(seconds, 1e-9), "train_resumed_from_step": start}
+    ctx.timings.update(train_seconds=seconds, train_steps_run=p.steps - start,
+                       train_steps_per_s=(p.steps - start) / max(seconds, 1e-9), train_resumed_from_step=start)
+    stats = {}
     if recent:
         stats.update(train_loss_final=float(mean[0]), train_focal_final=float(mean[1]), train_dice_final=float(mean[2]))
     return model, stats

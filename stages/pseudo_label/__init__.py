@@ -2,6 +2,7 @@
 pool, 3σ-filtered pseudo-labels on the unlabelled pool, self-training rounds, 100-item validation sheets
 whose verdicts (reviews/pseudo_label/round-<k>.csv) flow back on the next run."""
 from pipeline import Stage
+from schemas import pseudo_label as layout
 from stages.pseudo_label.params import PseudoLabelParams
 
 STAGE = Stage(
@@ -10,5 +11,7 @@ STAGE = Stage(
     run="stages.pseudo_label.run:run",
     upstream=("ingest",),
     inputs=lambda p: {"reviews": p.reviews},
+    threads=lambda params: params.threads,
+    outputs=layout.OUTPUTS,
     doc=__doc__,
 )

@@ -106,7 +106,8 @@ def canonicalise(object_points: np.ndarray, hand_points: np.ndarray, hand_rotati
     gap = np.concatenate([cKDTree(hand_points).query(object_points)[0], cKDTree(object_points).query(hand_points)[0]])
     contact = np.exp(-gap / CONTACT_SCALE_M)
     in_hand = (points - hand_points.mean(0)) @ hand_rotation / HAND_SCALE_M
-    return np.concatenate([(points - centre) / radius, flag[:, None], contact[:, None], in_hand], axis=1).astype(np.float32)
+    channels = [(points - centre) / radius, flag[:, None], contact[:, None], in_hand]
+    return np.concatenate(channels, axis=1).astype(np.float32)
 
 
 def fps(points: np.ndarray, n: int) -> np.ndarray:

@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.registry import REPO_ROOT
 from schemas import pseudo_label as layout
 from schemas.ingest import UNLABELLED
+from schemas.outputs import arrow_schema
 from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
 from stages.pseudo_label import cloud, evaluate, filtering, report, sheet, verdicts
 
@@ -29,7 +29,8 @@ class Labels:
     @classmethod
     def start(cls, samples: cloud.Samples) -> "Labels":
         labelled = samples.pool == "labelled"
-        return cls(np.where(labelled, samples.label, UNLABELLED), np.where(labelled, "labelled", PENDING).astype(object),
+        return cls(np.where(labelled, samples.label, UNLABELLED),
+                   np.where(labelled, "labelled", PENDING).astype(object),
                    np.where(labelled, 1.0, 0.0).astype(np.float32), np.where(labelled, 0, -1).astype(np.int64))
 
     def accepted(self, among: np.ndarray) -> np.ndarray:
@@ -37,12 +38,9 @@ class Labels:
 
 
 def run(ctx):
-    import torch
-
     p = ctx.params
-    torch.set_num_threads(p.threads)
     ingest = ctx.upstream["ingest"].path
-    review_files = verdicts.find_rounds(_resolve(p.reviews))
+    review_files = verdicts.find_rounds(ctx.inputs["reviews"])
     samples, rows = cloud.read_samples(ingest)
     unlabelled = samples.where("unlabelled")
     ctx.log(f"{len(samples)} samples: {len(samples) - len(unlabelled)} labelled, {len(unlabelled)} unlabelled; "
@@ -62,13 +60,9 @@ def run(ctx):
     write_outputs(ctx, samples, labels, model, probs, history, stop)
     final_metrics(ctx, samples, labels, probs, unlabelled, truth, history)
     m = ctx.metrics
+    precision, accuracy = m.get("precision_accepted", float("nan")), m.get("accuracy_test", float("nan"))
     ctx.log(f"{len(history)} round(s), {stop}: coverage {m['coverage']:.3f}, precision of accepted "
-            f"{m.get('precision_accepted', float('nan')):.3f}, test accuracy {m.get('accuracy_test', float('nan')):.3f}")
-
-
-def _resolve(path: str) -> Path:
-    p = Path(path)
-    return p if p.is_absolute() else REPO_ROOT / p
+            f"{precision:.3f}, test accuracy {accuracy:.3f}")
 
 
 def self_train(ctx, samples, labels: Labels, unlabelled, truth, review_files):
@@ -104,8 +98,10 @@ def one_round(ctx, k: int, model, samples, labels: Labels, unlabelled, truth, re
     ctx.log(f"round {k}: training on {len(train_idx)} samples for {epochs} epochs")
     fit = {}
     if epochs:
-        fit = train_round(model, samples.neighbourhoods[train_idx], samples.centres[train_idx], labels.label[train_idx],
-                          epochs, p, ctx.checkpointer(f"round-{k}", p.checkpoint_every), ctx.torch_seed("train", k), ctx.log)
+        fit = train_round(model, samples.neighbourhoods[train_idx], samples.centres[train_idx],
+                          labels.label[train_idx], epochs, p, ctx.checkpointer(f"round-{k}", p.checkpoint_every),
+                          ctx.torch_seed("train", k), ctx.log)
+        ctx.timings[f"round{k}_resumed_from_step"] = fit.pop("resumed_from_step")   # a fact of this run
     probs = predict(model, samples.neighbourhoods, samples.centres, p.eval_batch_size)   # (n, C)
     val = samples.where("labelled", "val")
     limits = filtering.thresholds(p, NUM_CLASSES, probs[val], samples.label[val])
@@ -116,12 +112,14 @@ def one_round(ctx, k: int, model, samples, labels: Labels, unlabelled, truth, re
     items = write_sheet(ctx, k, samples, labels, new)
     review = apply_verdicts(review_file, items, labels, samples) if review_file else {}
     record = {"round": k, "train_samples": int(len(train_idx)), "epochs": epochs, "accepted_new": int(len(new)),
-              "sheet_items": len(items), "seconds": round(time.perf_counter() - t0, 1), **fit,
+              "sheet_items": len(items), **fit,
               "thresholds": [_threshold_record(c, t) for c, t in enumerate(limits)],
               "verdicts": review}
+    # the round's time is a fact of this run (a resumed round takes less): the manifest's timings, not rounds.json
+    seconds = ctx.timings[f"round{k}_seconds"] = round(time.perf_counter() - t0, 1)
     round_metrics(ctx, k, record, samples, labels, probs, unlabelled, new, truth)
     ctx.log(f"round {k}: accepted {len(new)} of {len(pending)} pending; coverage "
-            f"{ctx.metrics[f'round{k}_coverage']:.3f}; {record['seconds']:.0f} s")
+            f"{ctx.metrics[f'round{k}_coverage']:.3f}; {seconds:.0f} s")
     return record, probs
 
 
@@ -169,7 +167,8 @@ def apply_verdicts(path: Path, sheet_items: dict[str, int], labels: Labels, samp
     judged = counts["correct"] + counts["wrong"]
     low, high = verdicts.wilson(counts["correct"], judged)
     return {"file": path.name, "annotators": sorted({v.annotator for v in rows}), **counts,
-            "validated_precision": counts["correct"] / judged if judged else 0.0, "wilson95_low": low, "wilson95_high": high}
+            "validated_precision": counts["correct"] / judged if judged else 0.0,
+            "wilson95_low": low, "wilson95_high": high}
 
 
 def _split_accuracy(samples, probs, split: str) -> float | None:
@@ -186,7 +185,10 @@ def _put(metrics: dict, name: str, value) -> None:
 def round_metrics(ctx, k, record, samples, labels: Labels, probs, unlabelled, new, truth) -> None:
     m, pos = ctx.metrics, {s: j for j, s in enumerate(unlabelled)}
     accepted = labels.accepted(unlabelled)
-    at = lambda idx: truth[[pos[i] for i in idx]]
+
+    def at(idx):
+        return truth[[pos[i] for i in idx]]
+
     m[f"round{k}_train_samples"] = record["train_samples"]
     m[f"round{k}_accepted_new"] = len(new)
     m[f"round{k}_accepted_total"] = len(accepted)
@@ -252,14 +254,14 @@ def write_outputs(ctx, samples, labels: Labels, model, probs, history, stop) -> 
 
     p = ctx.params
     (ctx.out / "labels").mkdir(parents=True, exist_ok=True)
-    types = {"string": pa.string(), "int16": pa.int16(), "float32": pa.float32()}
-    schema = pa.schema([(name, types[kind]) for name, kind in layout.LABEL_COLUMNS.items()])
+    schema = arrow_schema(layout.LABEL_COLUMNS)
     table = pa.table({"sample_id": samples.ids, "label": labels.label.astype(np.int16),
                       "status": [str(s) for s in labels.status], "confidence": labels.confidence.astype(np.float32),
                       "round": labels.round.astype(np.int16)}, schema=schema)
     pq.write_table(table, ctx.out / layout.LABELS_TABLE)
     (ctx.out / "model").mkdir(exist_ok=True)
-    save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(ctx.out / layout.CLASSIFIER))
+    weights = {k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}
+    save_file(weights, str(ctx.out / layout.CLASSIFIER))
     ctx.write_json(layout.CLASSIFIER_CONFIG, {
         "architecture": "PointBertClassifier", "num_classes": NUM_CLASSES, "classes": list(AFFORDANCES),
         "input": "joint hand–object cloud; origin = object bbox centre, object-frame axes (z up), lengths / object "

@@ -70,7 +70,8 @@ def write_csv_template(path: Path, items: list[Item]) -> None:
         writer = csv.writer(f, lineterminator="\n")
         writer.writerow(COLUMNS + TEMPLATE_EXTRA)
         for it in items:
-            writer.writerow([it.sample_id, "", "", "", "", it.category, AFFORDANCES[it.predicted], f"{it.confidence:.4f}"])
+            writer.writerow([it.sample_id, "", "", "", "", it.category, AFFORDANCES[it.predicted],
+                             f"{it.confidence:.4f}"])
 
 
 def write_html(path: Path, items: list[Item], round_: int, title: str) -> None:

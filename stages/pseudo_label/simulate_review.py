@@ -50,7 +50,8 @@ def simulate(args) -> tuple[Path, int, int]:
     store = Store(Path(args.store or os.environ.get("GRASPLINE_STORE") or REPO_ROOT / "artifacts"))
     key = store.current("pseudo_label").get(args.profile)
     if not key:
-        raise FileNotFoundError(f"{store.root}: no pseudo_label artifact for profile {args.profile!r}; run the stage first")
+        raise FileNotFoundError(f"{store.root}: no pseudo_label artifact for profile {args.profile!r}; "
+                                "run the stage first")
     artifact = store.artifact("pseudo_label", key)
     manifest = artifact.manifest
     reviews = Path(args.reviews or manifest["params"]["reviews"])

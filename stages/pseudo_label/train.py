@@ -38,7 +38,10 @@ def train_round(model, neighbourhoods: np.ndarray, centres: np.ndarray, labels: 
     """Train `model` in place for `epochs` over the given samples; resumes from `checkpointer`.
 
     Batches are a permutation per epoch drawn from (seed, epoch), and augmentation and dropout draw from
-    torch's global RNG, which the checkpoints save: a resumed round ends with the same weights.
+    torch's global RNG, which the checkpoints save: a resumed round ends with the same weights. The last
+    epoch's losses ride along in the checkpoints too, so `final_loss` (their mean) is the same whether or
+    not the round was resumed, also from its last checkpoint. `resumed_from_step` (0 for a fresh round)
+    is a fact of this run, not a figure: the caller keeps it out of the artifact.
     """
     n = len(labels)
     if n < 2:
@@ -49,13 +52,14 @@ def train_round(model, neighbourhoods: np.ndarray, centres: np.ndarray, labels: 
     optimizer = torch.optim.AdamW(model.parameters(), lr=params.lr, weight_decay=params.weight_decay)
     torch.manual_seed(seed)
     step = checkpointer.restore(model, optimizer)
+    resumed_from = step
     x_all, c_all = torch.from_numpy(neighbourhoods), torch.from_numpy(centres)
     y_all = torch.from_numpy(labels.astype(np.int64))
     device = next(model.parameters()).device
     model.train()
     progress = log.progress(total * batch, "samples")
     progress.skip(step * batch)
-    losses = []
+    losses = [float(v) for v in checkpointer.extra.get("losses", [])] if step else []   # the last epoch's, so far
     while step < total:
         epoch, within = divmod(step, per_epoch)
         perm = torch.randperm(n, generator=torch.Generator().manual_seed((seed + epoch) % 2**63))
@@ -68,13 +72,14 @@ def train_round(model, neighbourhoods: np.ndarray, centres: np.ndarray, labels: 
         optimizer.zero_grad(set_to_none=True)
         loss.backward()
         optimizer.step()
-        losses.append(float(loss.detach()))
+        losses = (losses + [float(loss.detach())])[-per_epoch:]
         step += 1
         progress.advance(batch)
         if checkpointer.due(step) or step == total:
-            checkpointer.save(step, model, optimizer)
+            checkpointer.save(step, model, optimizer, extra={"losses": losses})
     model.eval()
-    return {"steps": total, "final_loss": float(np.mean(losses[-per_epoch:])) if losses else None}
+    return {"steps": total, "final_loss": float(np.mean(losses)) if losses else None,
+            "resumed_from_step": resumed_from}
 
 
 @torch.no_grad()

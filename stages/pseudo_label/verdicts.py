@@ -14,6 +14,7 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
+from schemas import errors
 from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
 
 VERDICTS = ("correct", "wrong", "unsure")
@@ -22,7 +23,7 @@ FILE_NAME = "round-{round}.csv"
 FILE_PATTERN = re.compile(r"^round-([1-9][0-9]*)\.csv$")
 
 
-class VerdictError(ValueError):
+class VerdictError(errors.VerdictError):
     pass
 
 

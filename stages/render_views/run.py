@@ -8,6 +8,7 @@ import numpy as np
 from pipeline.shards import seed_sequence
 from schemas import images as layout
 from schemas import ingest
+from schemas.outputs import arrow_schema
 
 
 def run(ctx):
@@ -109,7 +110,9 @@ def face_parts(mesh, obj: dict, points: np.ndarray, point_part: np.ndarray) -> n
     params = json.loads(obj["params_json"] or "{}")
     if obj["category"] in CATEGORIES and params:
         instance = generate(obj["category"], np.random.default_rng(0), overrides=params)
-        if instance.mesh.faces.shape == mesh.faces.shape and np.allclose(instance.mesh.vertices, mesh.vertices, atol=1e-5):
+        same_mesh = (instance.mesh.faces.shape == mesh.faces.shape
+                     and np.allclose(instance.mesh.vertices, mesh.vertices, atol=1e-5))
+        if same_mesh:
             return np.asarray(instance.face_part, dtype=np.int64)
     return point_part[cKDTree(points).query(mesh.triangles_center)[1]]
 
@@ -172,6 +175,5 @@ def _write_table(path, rows, columns) -> None:
     import pyarrow as pa
     import pyarrow.parquet as pq
 
-    types = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
     path.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(pa.Table.from_pylist(rows, schema=pa.schema([(k, types[t]) for k, t in columns.items()])), path)
+    pq.write_table(pa.Table.from_pylist(rows, schema=arrow_schema(columns)), path)

@@ -85,9 +85,9 @@ def test_action_segmentation_masks_ious_sheet_and_preview(store):
 
 def test_simulated_verdicts_flow_back_into_the_human_evaluation(store, tmp_path):
     verdicts = tmp_path / "reviews"
-    subprocess.run([sys.executable, "-m", "stages.action_segmentation.simulate", "--profile", "tiny", "--store", str(store),
-                    "--annotators", "6", "--out", str(verdicts / "simulated.csv")], cwd=REPO, check=True,
-                   capture_output=True)
+    subprocess.run([sys.executable, "-m", "stages.action_segmentation.simulate", "--profile", "tiny",
+                    "--store", str(store), "--annotators", "6", "--out", str(verdicts / "simulated.csv")],
+                   cwd=REPO, check=True, capture_output=True)
     stimuli = table(store, "action_segmentation", layout.STIMULI_TABLE)
     graspline("run", "action_segmentation", "--param", f"action_segmentation.reviews={verdicts}", store=store)
     m = json.loads((artifact(store, "action_segmentation") / "metrics.json").read_text())

@@ -39,7 +39,8 @@ def test_point_affordance_maps_every_action_instruction_and_reports_its_metrics(
     assert maps.shape == (len(rows), points.shape[1]) and maps.dtype == np.float32
     assert ((maps >= 0) & (maps <= 1)).all()
     metrics = json.loads((a / "metrics.json").read_text())
-    assert metrics["train_steps_run"] > 0 and metrics["inference_ms_per_map"] > 0
+    timings = json.loads((a / "manifest.json").read_text())["timings"]
+    assert timings["train_steps_run"] > 0 and timings["inference_ms_per_map"] > 0
     assert (a / pa_layout.WEIGHTS).stat().st_size > 0
     items = pq.read_table(a / pa_layout.EVAL_TABLE).to_pylist()
     assert metrics["test_items"] == len(items) == sum(r["split"] == "test" for r in rows)

@@ -70,7 +70,8 @@ def test_simulated_review_is_applied_by_the_next_run(own_store, tmp_path):
 
 
 def test_a_malformed_verdict_file_stops_the_run_naming_file_line_and_field(own_store, tmp_path):
-    sample_id = next(csv.DictReader(open(artifact(own_store, "pseudo_label") / layout.SHEET_CSV.format(round=1))))["sample_id"]
+    sheet = artifact(own_store, "pseudo_label") / layout.SHEET_CSV.format(round=1)
+    sample_id = next(csv.DictReader(open(sheet)))["sample_id"]
     reviews = tmp_path / "bad"
     reviews.mkdir()
     (reviews / "round-1.csv").write_text("sample_id,verdict,corrected_label,annotator,created_at\n"

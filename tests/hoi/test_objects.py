@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from hoi.objects import CATEGORIES, PARAMS, PART_AFFORDANCES, generate, sample_params
-from hoi.objects import physics
+from hoi.objects import CATEGORIES, PARAMS, PART_AFFORDANCES, generate, physics, sample_params
 from hoi.objects.sampling import point_affordance, point_affordance_multihot, sample_surface
 from hoi.objects.sdf import ExactSDF, ObjectSDF
 from schemas.taxonomy import ACTIONS, AFFORDANCES, NULL, NUM_CLASSES

@@ -8,8 +8,18 @@ import trimesh
 from scipy.spatial import Delaunay
 from scipy.spatial.transform import Rotation
 
-from hoi.shadowhand import KEYPOINT_NAMES, ShadowHand, axis_angle_to_matrix, matrix_to_rot6d, rot6d_to_matrix
-from hoi.shadowhand import collision, hand as hand_module, mjcf, surface, urdf
+from hoi.shadowhand import (
+    KEYPOINT_NAMES,
+    ShadowHand,
+    axis_angle_to_matrix,
+    collision,
+    matrix_to_rot6d,
+    mjcf,
+    rot6d_to_matrix,
+    surface,
+    urdf,
+)
+from hoi.shadowhand import hand as hand_module
 from hoi.shadowhand.bullet import BulletHand
 
 

@@ -94,8 +94,8 @@ def box_mesh():
 # -- AffordPose ----------------------------------------------------------------------------------------
 
 def obj_lines(vertices, faces, labels=None) -> list[str]:
-    v = [f"v {x:.6f} {y:.6f} {z:.6f}" + ("" if labels is None else f" {int(l)}") + "\n"
-         for (x, y, z), l in zip(vertices, labels if labels is not None else [None] * len(vertices))]
+    v = [f"v {x:.6f} {y:.6f} {z:.6f}" + ("" if labels is None else f" {int(label)}") + "\n"
+         for (x, y, z), label in zip(vertices, labels if labels is not None else [None] * len(vertices))]
     return v + [f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in faces]
 
 
@@ -116,7 +116,9 @@ def affordpose_record(category="mug", affordance="Handle-grasp", obj_trans_mm=(0
     R = Rotation.from_quat(np.asarray(obj_quat, float)[[1, 2, 3, 0]]).as_matrix()
     t = np.asarray(obj_trans_mm, float) / 1000
     hand_v, hand_f = graspit_hand((0.06, 0.0, 0.02))
-    world = lambda x: x @ R.T + t
+    def world(x):
+        return x @ R.T + t
+
     palm = world(hand_v.mean(0, keepdims=True))[0]
     return {
         "rhand_mesh": obj_lines(world(hand_v), hand_f), "dofs": np.linspace(0, 0.5, 16).tolist(),
@@ -193,7 +195,8 @@ def grab_sequence(T=240, obj="mug", seed=0) -> dict:
                                 "object_mesh": f"tools/object_meshes/contact_meshes/{obj}.ply"}, dtype=object)}
 
 
-def write_grab(root: Path, seqs=(("s1", "mug", "drink", 1), ("s1", "apple", "eat", 1), ("s2", "mug", "pass", 1))) -> Path:
+def write_grab(root: Path,
+               seqs=(("s1", "mug", "drink", 1), ("s1", "apple", "eat", 1), ("s2", "mug", "pass", 1))) -> Path:
     for subject, obj, action, n in seqs:
         (root / subject).mkdir(parents=True, exist_ok=True)
         np.savez(root / subject / f"{obj}_{action}_{n}.npz", **grab_sequence(obj=obj))

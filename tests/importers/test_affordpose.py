@@ -26,7 +26,8 @@ def test_samples_keep_their_labels_ids_and_the_graspit_hand(imported):
     art, _ = imported
     samples = pq.read_table(art / layout.SAMPLES_TABLE).to_pylist()
     assert len(samples) == 5 and {s["hand_model"] for s in samples} == {"graspit16"}
-    assert sorted(s["label"] for s in samples) == sorted([AFFORDANCE_ID["Handle-grasp"]] * 2 + [AFFORDANCE_ID["Wrap-grasp"]]
+    assert sorted(s["label"] for s in samples) == sorted([AFFORDANCE_ID["Handle-grasp"]] * 2
+                                                         + [AFFORDANCE_ID["Wrap-grasp"]]
                                                          + [AFFORDANCE_ID["Twist"]] * 2)
     assert {s["pool"] for s in samples} == {"labelled"} and all(s["contact"] for s in samples)
     assert "affordpose-8501-Handle-grasp-1" in {s["sample_id"] for s in samples}
@@ -51,8 +52,9 @@ def test_per_vertex_affordance_ids_become_point_labels_and_parts(imported):
 
 def test_millimetre_translations_and_wxyz_quaternions_land_in_the_object_frame(tmp_path, imported):
     art, _ = imported
+    quat = np.array([0.8, 0.2, -0.4, 0.4])
     root = fixtures.write_affordpose(tmp_path / "posed", obj_trans_mm=(120.0, -40.0, 300.0),
-                                     obj_quat=tuple(np.array([0.8, 0.2, -0.4, 0.4]) / np.linalg.norm([0.8, 0.2, -0.4, 0.4])))
+                                     obj_quat=tuple(quat / np.linalg.norm(quat)))
     posed = fixtures.run_ingest(tmp_path / "store", f"affordpose:{root}")
     for shard in range(2):
         a = np.load(art / layout.HAND_POINTS.format(shard=shard))
@@ -71,7 +73,8 @@ def test_unlabelled_role_seals_the_labels(tmp_path):
     art = fixtures.run_ingest(tmp_path / "store", f"affordpose:{root}@unlabelled")
     samples = pq.read_table(art / layout.SAMPLES_TABLE).to_pylist()
     assert {s["label"] for s in samples} == {layout.UNLABELLED}
-    assert sorted(layout.sealed_truth(art, "test: sealed labels of an unlabelled AffordPose").values()) == [1, 1, 5, 6, 6]
+    truth = layout.sealed_truth(art, "test: sealed labels of an unlabelled AffordPose")
+    assert sorted(truth.values()) == [1, 1, 5, 6, 6]
 
 
 def _edit(key, fn):
@@ -89,9 +92,13 @@ def _drop(key):
 
 
 def _mesh_scale(factor):
-    return _edit("object_mesh", lambda lines: [
-        "v " + " ".join(f"{float(x) * factor:.6f}" for x in l.split()[1:4]) + f" {l.split()[4]}\n" if l.startswith("v ") else l
-        for l in lines])
+    def scale(line):
+        if not line.startswith("v "):
+            return line
+        fields = line.split()
+        return "v " + " ".join(f"{float(x) * factor:.6f}" for x in fields[1:4]) + f" {fields[4]}\n"
+
+    return _edit("object_mesh", lambda lines: [scale(line) for line in lines])
 
 
 MALFORMED = {
@@ -100,15 +107,18 @@ MALFORMED = {
     "NaN": (_edit("rhand_trans", lambda t: [float("nan"), t[1], t[2]]), "rhand_trans"),
     "translation in metres, not mm": (_edit("rhand_trans", lambda t: [x / 1000 for x in t]), "rhand_trans"),
     "mesh in millimetres": (_mesh_scale(1000.0), "object_mesh"),
-    "empty mesh": (_edit("object_mesh", lambda lines: [l for l in lines if not l.startswith("f ")]), "object_mesh"),
+    "empty mesh": (_edit("object_mesh", lambda lines: [line for line in lines if not line.startswith("f ")]),
+                   "object_mesh"),
     "unknown category": (_edit("class_name", lambda c: "spaceship"), "class_name"),
     "unknown affordance": (_edit("afford_name", lambda a: "Juggle"), "afford_name"),
     "affordance disagrees with folder": (_edit("afford_name", lambda a: "Press"), "afford_name"),
     "not a unit quaternion": (_edit("rhand_quat", lambda q: [2 * x for x in q]), "rhand_quat"),
-    "label 2 on a vertex": (_edit("object_mesh", lambda lines: [l.rsplit(" ", 1)[0] + " 2\n" if l.startswith("v ") else l
-                                                                for l in lines]), "object_mesh"),
-    "hand mesh of another hand": (_edit("rhand_mesh", lambda lines: [l for l in lines if l.startswith("v ")][:778]
-                                        + [l for l in lines if l.startswith("f ")][:700]), "rhand_mesh"),
+    "label 2 on a vertex": (_edit("object_mesh", lambda lines: [line.rsplit(" ", 1)[0] + " 2\n"
+                                                                if line.startswith("v ") else line
+                                                                for line in lines]), "object_mesh"),
+    "hand mesh of another hand": (_edit("rhand_mesh",
+                                        lambda lines: [line for line in lines if line.startswith("v ")][:778]
+                                        + [line for line in lines if line.startswith("f ")][:700]), "rhand_mesh"),
     "face out of range": (_edit("object_mesh", lambda lines: lines + ["f 1 2 99999\n"]), "object_mesh"),
     "unparsable vertex": (_edit("object_mesh", lambda lines: ["v 0.1 abc 0.2 0\n"] + lines), "object_mesh"),
     "truncated file": ("truncate", "(file)"),

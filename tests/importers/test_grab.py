@@ -51,7 +51,8 @@ def test_pca_pose_and_transposed_object_rotation(imported, mano_file):
     f = pose["source_record"]["frame"]
     hand = seq["rhand"].item()["params"]
     assert np.allclose(pose["hand_pose"], hand["hand_pose"][f] @ layer.components[:24].numpy(), atol=1e-6)
-    world = layer(hand["global_orient"][f:f + 1], hand["hand_pose"][f:f + 1], None, hand["transl"][f:f + 1]).joints[0].numpy()
+    world = layer(hand["global_orient"][f:f + 1], hand["hand_pose"][f:f + 1], None,
+                  hand["transl"][f:f + 1]).joints[0].numpy()
     obj = seq["object"].item()["params"]
     R = Rotation.from_rotvec(obj["global_orient"][f]).as_matrix()
     expected = (world - obj["transl"][f]) @ R.T          # rows: x = v R + t, so v = (x − t) Rᵀ
@@ -115,19 +116,29 @@ def _nan(a):
     return a
 
 
+def _no_frames(seq):
+    """Every per-frame array of the hand and the object cut to zero frames."""
+    def empty(a):
+        return a[:0]
+
+    for edit in (_hand("global_orient", empty), _hand("hand_pose", empty), _hand("transl", empty),
+                 _object("global_orient", empty), _object("transl", empty)):
+        seq = edit(seq)
+    return seq
+
+
 MALFORMED = {
     "missing key": (_set("rhand", None), "rhand"),
     "wrong shape": (_hand("hand_pose", lambda a: np.zeros((len(a), 45))), "rhand.params.hand_pose"),
     "NaN": (_hand("transl", _nan), "rhand.params.transl"),
     "translation in millimetres": (_hand("transl", lambda a: a * 1000), "rhand.params.transl"),
     "object frames do not match": (_object("transl", lambda a: a[:-1]), "object.params.transl"),
-    "no frames": (lambda seq: _object("transl", lambda a: a[:0])(_object("global_orient", lambda a: a[:0])(
-        _hand("transl", lambda a: a[:0])(_hand("hand_pose", lambda a: a[:0])(_hand("global_orient", lambda a: a[:0])(seq))))),
-        "rhand.params.global_orient"),
+    "no frames": (_no_frames, "rhand.params.global_orient"),
     "object name disagrees with the file": (_set("obj_name", np.array("banana")), "obj_name"),
     "wrong frame rate": (_set("framerate", np.array(30.0)), "framerate"),
     "not a dict": (_set("rhand", np.zeros(3)), "rhand"),
-    "code in the pickle": (lambda seq: _set("object", np.array(RunsCommand("/nonexistent/pwned"), dtype=object))(seq), "(pickle)[object]"),
+    "code in the pickle": (lambda seq: _set("object", np.array(RunsCommand("/nonexistent/pwned"), dtype=object))(seq),
+                           "(pickle)[object]"),
     "missing params": (_set("object", np.array({"object_mesh": "x.ply"}, dtype=object)), "params"),
 }
 
@@ -154,6 +165,7 @@ def test_truncated_file_unknown_object_and_empty_mesh_are_rejected(tmp_path):
     assert "spaceship_fly_1.npz" in message and "record s1/spaceship_fly_1" in message and "unknown object" in message
 
     root = fixtures.write_grab(tmp_path / "GRAB3")
-    (root / "tools/object_meshes/contact_meshes/mug.ply").write_text("ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
+    (root / "tools/object_meshes/contact_meshes/mug.ply").write_text(
+        "ply\nformat ascii 1.0\nelement vertex 0\nend_header\n")
     message = fixtures.refused(tmp_path / "c", f"grab:{root}")
     assert "mug.ply" in message and "record mug" in message and "field 'mesh'" in message

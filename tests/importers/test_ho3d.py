@@ -36,8 +36,10 @@ def test_hand_lands_in_the_object_frame_through_the_rodrigues_rotation(imported,
     art, _ = imported
     layer = MANOLayer(MANOModel.load(mano_file), dtype=torch.float64)
     meta = fixtures.ho3d_meta("025_mug", 0)
-    s = next(s for s in pq.read_table(art / layout.SAMPLES_TABLE).to_pylist() if s["sample_id"] == "ho3d-train-MC1-0000")
-    camera = layer(meta["handPose"][None, :3], meta["handPose"][None, 3:], meta["handBeta"][None], meta["handTrans"][None])
+    s = next(s for s in pq.read_table(art / layout.SAMPLES_TABLE).to_pylist()
+             if s["sample_id"] == "ho3d-train-MC1-0000")
+    camera = layer(meta["handPose"][None, :3], meta["handPose"][None, 3:], meta["handBeta"][None],
+                   meta["handTrans"][None])
     R = Rotation.from_rotvec(meta["objRot"][:, 0]).as_matrix()
     expected = (camera.joints[0].numpy() - meta["objTrans"]) @ R           # x_o = Rᵀ (x_c − t)
     keypoints = np.load(art / layout.KEYPOINTS.format(shard=s["shard"]))[s["row"]]
@@ -47,7 +49,8 @@ def test_hand_lands_in_the_object_frame_through_the_rodrigues_rotation(imported,
 def test_camera_is_kept_in_opencv_convention(imported):
     art, _ = imported
     meta = fixtures.ho3d_meta("025_mug", 0)
-    s = next(s for s in pq.read_table(art / layout.SAMPLES_TABLE).to_pylist() if s["sample_id"] == "ho3d-train-MC1-0000")
+    s = next(s for s in pq.read_table(art / layout.SAMPLES_TABLE).to_pylist()
+             if s["sample_id"] == "ho3d-train-MC1-0000")
     src = json.loads(s["hand_pose_json"])["source_record"]
     T = np.array(src["camera_from_object_opencv"])
     origin = T[:3, 3]
@@ -107,5 +110,6 @@ def test_malformed_frame_is_rejected_naming_file_record_and_field(tmp_path, case
     root = fixtures.write_ho3d(tmp_path / "HO3D")
     mutate(root)
     message = fixtures.refused(tmp_path / "store", f"ho3d:{root}", ho3d_frame_stride=1)
-    assert str(root / file) in message and f"record {RECORDS.get(case, RECORD)}" in message and f"field {field!r}" in message, message
+    assert str(root / file) in message, message
+    assert f"record {RECORDS.get(case, RECORD)}" in message and f"field {field!r}" in message, message
     assert not (root / "pwned").exists()

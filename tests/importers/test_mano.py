@@ -21,7 +21,8 @@ def layer(model):
 def pose(layer, global_orient=None, hand_pose=None, betas=None, transl=None, **kw):
     go = np.zeros((1, 3)) if global_orient is None else np.atleast_2d(global_orient)
     hp = np.zeros((1, 45)) if hand_pose is None else np.atleast_2d(hand_pose)
-    out = layer(go, hp, None if betas is None else np.atleast_2d(betas), None if transl is None else np.atleast_2d(transl), **kw)
+    out = layer(go, hp, None if betas is None else np.atleast_2d(betas),
+                None if transl is None else np.atleast_2d(transl), **kw)
     return out.vertices[0].numpy(), out.joints[0].numpy(), out.rest_joints[0].numpy()
 
 
@@ -90,7 +91,8 @@ def test_joints_come_in_the_reference_order_with_fingertip_vertices(layer):
 
 def test_batch_equals_one_at_a_time(layer):
     rng = np.random.default_rng(1)
-    go, hp, b, t = rng.normal(size=(4, 3)), rng.normal(0, 0.3, (4, 45)), rng.normal(size=(4, 10)), rng.normal(size=(4, 3))
+    go, hp = rng.normal(size=(4, 3)), rng.normal(0, 0.3, (4, 45))
+    b, t = rng.normal(size=(4, 10)), rng.normal(size=(4, 3))
     batch = layer(go, hp, b, t).vertices.numpy()
     for i in range(4):
         assert np.allclose(batch[i], layer(go[i:i + 1], hp[i:i + 1], b[i:i + 1], t[i:i + 1]).vertices[0].numpy())
@@ -98,7 +100,8 @@ def test_batch_equals_one_at_a_time(layer):
 
 def test_reframe_gives_the_same_hand_in_the_new_frame(layer):
     rng = np.random.default_rng(2)
-    go, hp, b, t = rng.normal(size=(1, 3)), rng.normal(0, 0.3, (1, 45)), rng.normal(size=(1, 10)), rng.normal(size=(1, 3))
+    go, hp = rng.normal(size=(1, 3)), rng.normal(0, 0.3, (1, 45))
+    b, t = rng.normal(size=(1, 10)), rng.normal(size=(1, 3))
     rot, trans = Rotation.from_rotvec([0.4, 0.2, -0.9]).as_matrix(), np.array([0.5, -0.1, 0.2])
     before = layer(go, hp, b, t).vertices[0].numpy()
     go2, t2 = reframe(layer, go, t, b, rot, trans)

@@ -26,7 +26,8 @@ def imported(tmp_path_factory):
 def test_grasps_become_unlabelled_mano_samples_with_intents(imported):
     art, _ = imported
     samples = pq.read_table(art / layout.SAMPLES_TABLE).to_pylist()
-    assert len(samples) == 4 and {s["hand_model"] for s in samples} == {"mano"} and {s["pool"] for s in samples} == {"unlabelled"}
+    assert len(samples) == 4 and {s["hand_model"] for s in samples} == {"mano"}
+    assert {s["pool"] for s in samples} == {"unlabelled"}
     assert {s["label"] for s in samples} == {layout.UNLABELLED}
     intents = {s["sample_id"]: json.loads(s["hand_pose_json"])["source_record"]["intent"] for s in samples}
     assert intents == {"oakink-mug-C90001-0000000001": "use", "oakink-mug-C90001-0000000002": "hold",
@@ -98,14 +99,18 @@ MALFORMED = {
     "quaternion pose": (_params(pose=np.zeros((16, 4))), GRASP + "/hand_param.pkl", "pose"),
     "NaN": (_params(tsl=np.array([np.nan, 0, 0])), GRASP + "/hand_param.pkl", "tsl"),
     "wrist in millimetres": (_params(tsl=np.array([20.0, 0, 0])), GRASP + "/hand_param.pkl", "tsl"),
-    "not a dict": (lambda root: fixtures.dump_pickle(root / GRASP / "hand_param.pkl", [1, 2]), GRASP + "/hand_param.pkl", "pose"),
+    "not a dict": (lambda root: fixtures.dump_pickle(root / GRASP / "hand_param.pkl", [1, 2]),
+                   GRASP + "/hand_param.pkl", "pose"),
     "truncated file": (_truncate, GRASP + "/hand_param.pkl", "(pickle)"),
-    "code in the pickle": (lambda root: fixtures.dump_pickle(root / GRASP / "hand_param.pkl", {"pose": RunsCommand(root / "pwned")}),
+    "code in the pickle": (lambda root: fixtures.dump_pickle(root / GRASP / "hand_param.pkl",
+                                                             {"pose": RunsCommand(root / "pwned")}),
                            GRASP + "/hand_param.pkl", "(pickle)"),
     "missing source.txt": (lambda root: (root / GRASP / "source.txt").unlink(), GRASP + "/source.txt", "source.txt"),
-    "unknown intent": (lambda root: (root / GRASP / "source.txt").write_text("pass1/C90001_0009_0003/2021-10-04-15-40-37"),
+    "unknown intent": (lambda root: (root / GRASP / "source.txt").write_text(
+                           "pass1/C90001_0009_0003/2021-10-04-15-40-37"),
                        GRASP + "/source.txt", "intent"),
-    "object not in the table": (lambda root: (root / "shape/metaV2/object_id.json").write_text(json.dumps({"K90002": {"name": "obj_K90002"}})),
+    "object not in the table": (lambda root: (root / "shape/metaV2/object_id.json").write_text(
+                                    json.dumps({"K90002": {"name": "obj_K90002"}})),
                                 "shape/metaV2/object_id.json", "name"),
     "empty mesh": (_empty_mesh, "shape/OakInkObjectsV2/obj_C90001/align", "mesh"),
 }
@@ -118,7 +123,8 @@ def test_malformed_input_is_rejected_naming_file_record_and_field(tmp_path, case
     root = fixtures.write_oakink(tmp_path / "OakInk")
     mutate(root)
     message = fixtures.refused(tmp_path / "store", f"oakink:{root}")
-    assert str(root / file) in message and f"record {RECORDS.get(case, RECORD)}" in message and f"field {field!r}" in message, message
+    assert str(root / file) in message, message
+    assert f"record {RECORDS.get(case, RECORD)}" in message and f"field {field!r}" in message, message
     assert not (root / "pwned").exists()
 
 

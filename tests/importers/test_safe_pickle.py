@@ -28,7 +28,8 @@ def test_pickle_that_would_run_os_system_is_refused_naming_file_and_global(tmp_p
 
 
 @pytest.mark.parametrize("target", [(__import__("builtins").eval, ("1",)), (getattr, ("os", "system")),
-                                    (__import__("subprocess").call, (["true"],)), (__import__("importlib").import_module, ("os",))])
+                                    (__import__("subprocess").call, (["true"],)),
+                                    (__import__("importlib").import_module, ("os",))])
 def test_other_callables_are_refused(tmp_path, target):
     class Call:
         def __reduce__(self):

@@ -19,7 +19,8 @@ from tests.importers import fixtures
 def test_source_syntax_with_roles_and_defaults():
     assert parse("synthetic") == []
     specs = parse("affordpose:/data/AP+oakink:/data/Oak Ink@unlabelled+ho3d:/x+y/HO3D")
-    assert specs == [SourceSpec("affordpose", "/data/AP", "labelled"), SourceSpec("oakink", "/data/Oak Ink", "unlabelled"),
+    assert specs == [SourceSpec("affordpose", "/data/AP", "labelled"),
+                     SourceSpec("oakink", "/data/Oak Ink", "unlabelled"),
                      SourceSpec("ho3d", "/x+y/HO3D", "unlabelled")]
     assert parse("affordpose:/a@b@unlabelled") == [SourceSpec("affordpose", "/a@b", "unlabelled")]
     assert describe(specs) == "affordpose@labelled+oakink@unlabelled+ho3d@unlabelled"
@@ -83,13 +84,15 @@ def test_two_datasets_in_their_roles_make_one_artifact(tmp_path):
 
 
 def cli(*args, env):
-    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=REPO, env=env, capture_output=True, text=True)
+    return subprocess.run([sys.executable, "-m", "pipeline.cli", *args], cwd=REPO, env=env, capture_output=True,
+                          text=True)
 
 
 def test_cli_says_plainly_that_the_mano_model_is_missing_and_takes_the_flag(tmp_path, mano_file):
     root = fixtures.write_oakink(tmp_path / "OakInk")
     env = {k: v for k, v in os.environ.items() if k not in ("GRASPLINE_MANO_MODEL", "GRASPLINE_STAGES")}
-    args = ("status", "--profile", "tiny", "--store", str(tmp_path / "store"), "--param", f"ingest.source=oakink:{root}")
+    args = ("status", "--profile", "tiny", "--store", str(tmp_path / "store"),
+            "--param", f"ingest.source=oakink:{root}")
     missing = cli(*args, env=env)
     assert missing.returncode == 1 and "--mano-model" in missing.stderr and "GRASPLINE_MANO_MODEL" in missing.stderr
     assert "Traceback" not in missing.stderr

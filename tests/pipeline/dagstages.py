@@ -4,19 +4,22 @@
     train               (checkpointed training)
     external            (reads an external input folder)
     chain_0 ─► chain_1 ─► … ─► chain_9   (the no-op benchmark)
+    probe_a, probe_b    (record the process state a stage sees: threads, RNG draws)
+    declared            (writes a table its declared outputs may or may not accept)
 
+The stages that use torch run from `dagtorch` (a build imports torch only for a stage whose code does).
 Each shard execution and training step appends a line to $DAG_TRACE when it is set, so tests can
 tell what really ran.
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline import Stage
+from schemas.outputs import File, Table
 
 PROFILES_FILE = Path(__file__).with_name("dagprofiles.toml")
 
@@ -85,29 +88,6 @@ class TrainParams:
     """Pause per step (kill tests)."""
 
 
-def run_train(ctx):
-    import torch
-    from safetensors.torch import save_file
-
-    torch.manual_seed(ctx.torch_seed("init"))
-    model = torch.nn.Linear(8, 1)
-    optimizer = torch.optim.Adam(model.parameters(), lr=1e-2)
-    ckpt = ctx.checkpointer("train", every=ctx.params.every)
-    start = ckpt.restore(model, optimizer)
-    for step in range(start, ctx.params.steps):
-        trace(f"step {step}")
-        x = torch.randn(16, 8)  # drawn from torch's global RNG, which the checkpoint restores
-        loss = ((model(x) - x.sum(1, keepdim=True)) ** 2).mean()
-        optimizer.zero_grad()
-        loss.backward()
-        optimizer.step()
-        time.sleep(ctx.params.sleep_s)
-        if ckpt.due(step + 1):
-            ckpt.save(step + 1, model, optimizer)
-    save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(ctx.out / "weights.safetensors"))
-    ctx.metrics["final_loss"] = float(loss)
-
-
 @dataclass(frozen=True)
 class ExternalParams:
     root: str = "data"
@@ -130,12 +110,49 @@ def run_chain(ctx):
     (ctx.out / "out.txt").write_text(ctx.stage)
 
 
+@dataclass(frozen=True)
+class ProbeParams:
+    threads: int = 1
+    """Threads the stage declares."""
+    disturb: bool = False
+    """Leave the process changed: threads, RNGs and an environment variable (a careless stage)."""
+
+
+@dataclass(frozen=True)
+class DeclaredParams:
+    mistake: str = ""
+    """'' writes what is declared; 'missing-file', 'missing-column', 'type', 'nan' write that mistake."""
+
+
+def run_declared(ctx):
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    mistake = ctx.params.mistake
+    columns = {"item": pa.array(["a", "b"]),
+               "score": pa.array([0.5, float("nan") if mistake == "nan" else 1.0], pa.float32())}
+    if mistake == "missing-column":
+        del columns["score"]
+    if mistake == "type":
+        columns["score"] = pa.array([1, 2], pa.int32())
+    pq.write_table(pa.table(columns), ctx.out / "table.parquet")
+    if mistake != "missing-file":
+        (ctx.out / "notes.txt").write_text("notes")
+
+
+DECLARED_OUTPUTS = (Table("table.parquet", {"item": "string", "score": "float32"}), File("notes.txt"))
+
+
 STAGES = [
-    Stage("numbers", NumbersParams, "tests.pipeline.dagstages:run_numbers"),
+    Stage("numbers", NumbersParams, "tests.pipeline.dagstages:run_numbers", sharded=True),
     Stage("total", TotalParams, "tests.pipeline.dagstages:run_total", upstream=("numbers",)),
-    Stage("train", TrainParams, "tests.pipeline.dagstages:run_train"),
+    Stage("train", TrainParams, "tests.pipeline.dagtorch:run_train"),
     Stage("external", ExternalParams, "tests.pipeline.dagstages:run_external", inputs=lambda p: {"root": p.root}),
 ] + [
     Stage(f"chain_{i}", ChainParams, "tests.pipeline.dagstages:run_chain", upstream=(f"chain_{i - 1}",) if i else ())
     for i in range(10)
+] + [
+    Stage("probe_a", ProbeParams, "tests.pipeline.dagtorch:run_probe", threads=lambda p: p.threads),
+    Stage("probe_b", ProbeParams, "tests.pipeline.dagtorch:run_probe", threads=lambda p: p.threads),
+    Stage("declared", DeclaredParams, "tests.pipeline.dagstages:run_declared", outputs=DECLARED_OUTPUTS),
 ]

@@ -24,7 +24,8 @@ def keys(e, names=None):
 
 
 def test_key_is_the_same_in_another_process_hash_seed_and_cwd(tmp_path):
-    script = ("from pipeline.registry import load_dag; from pipeline.runner import Engine; from pipeline.store import Store;"
+    script = ("from pipeline.registry import load_dag; from pipeline.runner import Engine; "
+              "from pipeline.store import Store;"
               "import json,sys; e = Engine(load_dag(), Store(sys.argv[1]), 'tiny', {'external': {'root': 'tests'}});"
               "print(json.dumps({n: e.plan(n).key for n in e.dag.stages}))")
     outs = []
@@ -130,3 +131,40 @@ def test_fingerprint_follows_parent_packages_and_skips_the_engine(tmp_path):
     write(tmp_path, "pipeline/cli.py", "")
     files = set(SourceTree(tmp_path).fingerprint("pkg.sub.run"))
     assert files == {"pkg/__init__.py", "pkg/sub/__init__.py", "pkg/sub/run.py", "pkg/sib.py"}
+
+
+def test_module_scans_are_cached_by_stat_and_redone_when_a_file_changes(tmp_path, monkeypatch):
+    import ast
+
+    write(tmp_path, "pkg/__init__.py", "")
+    write(tmp_path, "pkg/run.py", "import numpy\nfrom pkg import helper\n")
+    write(tmp_path, "pkg/helper.py", "X = 1\n")
+    cache = tmp_path / "modules.json"
+    first = SourceTree(tmp_path, cache)
+    before = first.fingerprint("pkg.run"), first.libraries("pkg.run")
+    first.save()
+    parse = ast.parse
+    monkeypatch.setattr(ast, "parse", lambda *a, **k: (_ for _ in ()).throw(AssertionError("re-parsed")))
+    second = SourceTree(tmp_path, cache)
+    assert (second.fingerprint("pkg.run"), second.libraries("pkg.run")) == before and not second.dirty
+    monkeypatch.setattr(ast, "parse", parse)
+    write(tmp_path, "pkg/helper.py", "X = 22\nimport scipy\n")
+    third = SourceTree(tmp_path, cache)
+    assert third.fingerprint("pkg.run")["pkg/helper.py"] != before[0]["pkg/helper.py"]
+    assert set(third.libraries("pkg.run")) == {"numpy", "scipy"}
+
+
+def test_installed_versions_of_the_imported_libraries_are_in_the_key(tmp_path, monkeypatch):
+    from importlib.metadata import version
+
+    from pipeline import fingerprint
+
+    e = engine(tmp_path, monkeypatch)
+    libraries = e.plan("train").components["libraries"]
+    assert libraries["torch"] == version("torch") and libraries["numpy"] == version("numpy")
+    key = e.plan("train").key
+    monkeypatch.setattr(fingerprint._DistributionVersions, "_lookup", lambda self, top: [[top, "9.9"]])
+    (tmp_path / "store" / ".cache").mkdir(parents=True, exist_ok=True)
+    bumped = engine(tmp_path, monkeypatch)  # no saved cache: the versions are looked up again
+    assert bumped.plan("train").key != key
+    assert bumped.plan("train").components["libraries"] == dict.fromkeys(libraries, "9.9")

@@ -23,13 +23,14 @@ def test_noop_rerun_executes_no_stage_code_and_writes_nothing(tmp_path):
     out = graspline("run", "numbers", "total", "train", "chain_9", *TINY, store=store, trace=trace).stdout
     assert len(trace_lines(trace)) == ran
     assert files_newer_than(store, mark) == []
-    assert out.count("up to date") == 13
+    assert out.count("up to date") == 13 and "ran" not in out
 
 
 def test_noop_run_never_imports_torch_or_numpy(tmp_path):
     store = tmp_path / "store"
     graspline("run", "train", *TINY, store=store)
-    code = ("import sys; from pipeline.cli import main; main(['run', 'train', '--profile', 'tiny', '--store', sys.argv[1]]);"
+    code = ("import sys; from pipeline.cli import main; "
+            "main(['run', 'train', '--profile', 'tiny', '--store', sys.argv[1]]);"
             "print(sorted(m for m in ('torch', 'numpy') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code, str(store)], env=dag_env(), cwd=REPO,
                          capture_output=True, text=True, check=True).stdout
@@ -43,7 +44,10 @@ def test_kill_9_during_sharded_stage_resumes_byte_identical(tmp_path, kill_after
     graspline("run", "numbers", *TINY, *slow, store=clean)
     store, trace = tmp_path / "store", tmp_path / "trace"
     proc = start("run", "numbers", *TINY, *slow, "--workers", "2", store=store, trace=trace)
-    shard_files = lambda: list((store / "numbers" / ".partial").glob("*/_shards/*/*.safetensors"))
+
+    def shard_files():
+        return list((store / "numbers" / ".partial").glob("*/_shards/*/*.safetensors"))
+
     wait_for(lambda: len(shard_files()) >= kill_after_shards or proc.poll() is not None)
     kill_group(proc)
     kept = {p.name for p in shard_files()}
@@ -61,7 +65,10 @@ def test_kill_9_during_training_resumes_from_checkpoint_byte_identical(tmp_path)
     graspline("run", "train", *TINY, *slow, store=clean)
     store, trace = tmp_path / "store", tmp_path / "trace"
     proc = start("run", "train", *TINY, *slow, store=store, trace=trace)
-    ckpts = lambda: list((store / "train" / ".partial").glob("*/_checkpoints/train/step-*"))
+
+    def ckpts():
+        return list((store / "train" / ".partial").glob("*/_checkpoints/train/step-*"))
+
     wait_for(lambda: len(ckpts()) >= 2 or proc.poll() is not None)
     kill_group(proc)
     last = max(int(p.name.split("-")[1]) for p in ckpts())
@@ -121,7 +128,7 @@ def test_failing_shard_leaves_no_artifact_and_names_stage_and_shard(tmp_path):
     assert proc.returncode == 1
     assert "stage 'numbers': shard numbers/3" in proc.stderr and "boom in shard 3" in proc.stderr
     assert list(store.glob("*/*/manifest.json")) == []
-    assert "total" not in proc.stdout
+    assert "total: not built (upstream numbers failed)" in proc.stdout
 
 
 def test_status_says_stale_and_why_after_a_param_change(tmp_path):
@@ -142,15 +149,6 @@ def test_show_prints_the_manifest_with_metrics_and_log_keeps_history(tmp_path):
     assert set(manifest["files"]) == {"values.npy", "metrics.json", "stage.log"}
     history = graspline("log", "numbers", store=store).stdout.splitlines()
     assert len(history) == 2 and "params changed: n" in history[1]
-
-
-def test_lock_then_status_against_lock_lists_changed_stages(tmp_path):
-    store = tmp_path / "store"
-    graspline("lock", *TINY, store=store, cwd=tmp_path)
-    same = graspline("status", *TINY, "--against-lock", store=store, cwd=tmp_path).stdout
-    changed = graspline("status", *TINY, "--against-lock", "--param", "numbers.n=30", store=store, cwd=tmp_path).stdout
-    assert "all stages match" in same
-    assert {line.split(":")[0] for line in changed.splitlines()} == {"numbers", "total"}
 
 
 def test_gc_deletes_only_artifacts_nothing_points_at(tmp_path):

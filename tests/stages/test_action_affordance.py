@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from stages.action_affordance import evaluate
-from stages.action_affordance.model import AffordanceNet, _GuidedReLUFunction, guided
+from stages.action_affordance.model import AffordanceNet, _GuidedReLUFunction
 from stages.action_affordance.run import assign_folds
 from stages.action_affordance.train import guided_saliency, loss_fn
 
@@ -77,8 +77,9 @@ def test_noise_ceiling_falls_as_annotators_disagree():
     ids = [f"i{k}" for k in range(len(truth))]
     ceilings = []
     for spread in (5.0, 30.0):
-        ratings = [{"worker_id": f"w{w}", "image_id": i, "action": a, "score": float(truth[k, j] + rng.normal(0, spread)),
-                    "familiarity": 50.0} for k, i in enumerate(ids) for w in range(6)
+        ratings = [{"worker_id": f"w{w}", "image_id": i, "action": a,
+                    "score": float(truth[k, j] + rng.normal(0, spread)), "familiarity": 50.0}
+                   for k, i in enumerate(ids) for w in range(6)
                    for j, a in enumerate(("pinch", "clench", "poke", "palm"))]
         ceilings.append(evaluate.noise_ceiling(truth, ratings, ids, medians, rng, 50)[0].mean())
     assert 1.0 > ceilings[0] > ceilings[1] > 0.5

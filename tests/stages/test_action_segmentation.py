@@ -94,6 +94,7 @@ def test_box_filter_scales_with_the_image_side():
 class FakeCtx:
     def __init__(self, reviews):
         self.params = ActionSegmentationParams(reviews=str(reviews))
+        self.inputs = {"reviews": reviews}
 
 
 STIMULI = [{"stimulus_id": f"s{k:03d}", "predicted_action": a, "catch_action": ""}
@@ -141,3 +142,22 @@ def test_bad_verdict_rows_are_named_by_file_line_and_field(tmp_path, row, messag
 def test_only_images_above_the_median_for_exactly_one_action_are_eligible():
     preds = [dict(zip(layout.HAND_ACTIONS, s)) for s in ([60, 10, 10, 10], [60, 60, 10, 10], [10, 10, 10, 10])]
     assert sheet.eligible(preds, np.array([50.0, 50, 50, 50])) == [0]
+
+
+def noisy_object(seed, size=64):
+    """Random colours on a square, random scores: GrabCut's k-means start matters for some of them."""
+    rng = np.random.default_rng(seed)
+    rgb = np.full((size, size, 3), 255, np.uint8)
+    rgb[8:56, 8:56] = rng.integers(0, 255, (48, 48, 3))
+    fg = np.zeros((size, size), bool)
+    fg[8:56, 8:56] = True
+    return rgb, fg, rng.uniform(0, 1, (size, size))
+
+
+def test_grabcut_gives_the_same_mask_whatever_state_opencvs_rng_was_left_in():
+    import cv2
+
+    for seed in range(20):  # without the reset, 2 of these 20 masks depend on the RNG's state
+        first = segment.grabcut(*noisy_object(seed), 0.5, 0.9, 2)
+        cv2.setRNGSeed(12345 + seed)
+        assert np.array_equal(segment.grabcut(*noisy_object(seed), 0.5, 0.9, 2), first), seed

@@ -10,7 +10,8 @@ from stages.crowd_scores.run import image_means
 
 
 def fake_views(n):
-    return [{"image_id": f"obj{i // 2}-v{i % 2}", "object_id": f"obj{i // 2}", "category": f"c{i % 5}"} for i in range(n)]
+    return [{"image_id": f"obj{i // 2}-v{i % 2}", "object_id": f"obj{i // 2}", "category": f"c{i % 5}"}
+            for i in range(n)]
 
 
 def test_simulated_means_track_the_latent_scores_and_careless_workers_fail_catch_questions():
@@ -69,8 +70,10 @@ def test_real_crowd_drops_workers_failing_more_than_two_catch_questions(tmp_path
     (four("w", "x-v0", (10, 120, 30, 40)), r"ratings\.csv: line 3: field 'score' = 120.0 is outside 0-100"),
     (four("w", "nope-v0"), r"ratings\.csv: line 2: field 'image_id' = 'nope-v0' is not a rendered image"),
     (four("w", "x-v0").replace("poke", "grab"), r"ratings\.csv: line 4: field 'action' = 'grab'"),
-    ("".join(four("w", "x-v0").splitlines(True)[:3]), r"ratings\.csv: line 2: field 'action': .* missing action\(s\) palm"),
-    (four("w", "x-v0").replace(",50\n", ",lots\n", 1), r"ratings\.csv: line 2: field 'familiarity' = 'lots' is not a number"),
+    ("".join(four("w", "x-v0").splitlines(True)[:3]),
+     r"ratings\.csv: line 2: field 'action': .* missing action\(s\) palm"),
+    (four("w", "x-v0").replace(",50\n", ",lots\n", 1),
+     r"ratings\.csv: line 2: field 'familiarity' = 'lots' is not a number"),
 ])
 def test_bad_rows_are_named_by_file_line_and_field(tmp_path, rows, message):
     write(tmp_path / "ratings.csv", HEADER + rows)

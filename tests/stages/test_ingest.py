@@ -18,7 +18,8 @@ REPO = Path(__file__).resolve().parents[2]
 def test_plan_has_every_category_in_both_pools_and_every_split_with_one_instance_each():
     plan = plan_instances(IngestParams(labelled_instances=1, unlabelled_instances=1))
     assert len(plan) == 2 * len(CATEGORIES)
-    assert {(p["category"], p["pool"]) for p in plan} == {(c, pool) for c in CATEGORIES for pool in ("labelled", "unlabelled")}
+    assert {(p["category"], p["pool"]) for p in plan} == {(c, pool) for c in CATEGORIES
+                                                          for pool in ("labelled", "unlabelled")}
     assert {p["split"] for p in plan if p["pool"] == "labelled"} == set(SPLITS)
     assert len({p["object_id"] for p in plan}) == len(plan)
 
@@ -74,7 +75,8 @@ def test_built_instance_arrays_line_up_with_its_samples(dispenser):
     n = len(result["samples"])
     assert result["hand_points"].shape == (n, params.hand_points, 3)
     assert result["keypoints"].shape == (n, 21, 3)
-    assert result["points"].shape == (params.object_points, 3) and result["point_label"].shape == (params.object_points,)
+    assert result["points"].shape == (params.object_points, 3)
+    assert result["point_label"].shape == (params.object_points,)
     for s, kp in zip(result["samples"], result["keypoints"]):
         assert np.allclose(json.loads(s["hand_pose_json"])["root_trans"], kp[0], atol=1e-6)  # keypoint 0 is the wrist
 
@@ -85,7 +87,8 @@ def test_no_code_but_the_writer_and_the_accessor_touches_the_sealed_truth():
     readers = {p.relative_to(REPO).as_posix() for top in ("pipeline", "schemas", "hoi", "stages")
                for p in (REPO / top).rglob("*.py") if pattern.search(p.read_text())}
     evaluation = {r for r in readers if Path(r).name.startswith("evaluate")}
-    assert readers - evaluation <= allowed, f"training code reads the sealed truth: {sorted(readers - evaluation - allowed)}"
+    assert readers - evaluation <= allowed, (f"training code reads the sealed truth: "
+                                             f"{sorted(readers - evaluation - allowed)}")
 
 
 def test_synthesis_rounds_retry_what_is_short_of_its_quota_and_rescue_rounds_what_has_almost_nothing():

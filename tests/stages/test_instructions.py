@@ -15,6 +15,7 @@ from pipeline.progress import Logger
 from schemas import ingest as ingest_layout
 from schemas import instructions as layout
 from schemas import pseudo_label as labels_layout
+from schemas.outputs import arrow_schema
 from schemas.taxonomy import ACTIONS, AFFORDANCES, HANDLE_GRASP, LIFT, NO_GRASP, NULL, SUPPORT, TWIST, WRAP_GRASP
 from stages.instructions import embed, llm, templates
 from stages.instructions.params import InstructionsParams
@@ -104,8 +105,7 @@ def test_hashing_embedding_is_deterministic_and_normalised():
 
 
 def _table(rows, columns):
-    types_ = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
-    return pa.Table.from_pylist(rows, schema=pa.schema([(k, types_[v]) for k, v in columns.items()]))
+    return pa.Table.from_pylist(rows, schema=arrow_schema(columns))
 
 
 def fake_upstream(root: Path):
@@ -116,7 +116,8 @@ def fake_upstream(root: Path):
     (labels / "labels").mkdir(parents=True)
     objects = [
         {"object_id": "mug-l000", "category": "mug", "pool": "labelled", "split": "train", "params_json": "{}",
-         "part_names_json": '["body", "handle", "bottom"]', "part_affordances_json": "[[5], [1], [7]]", "mesh": "", "row": 0},
+         "part_names_json": '["body", "handle", "bottom"]', "part_affordances_json": "[[5], [1], [7]]", "mesh": "",
+         "row": 0},
         {"object_id": "bottle-u000", "category": "bottle", "pool": "unlabelled", "split": "test", "params_json": "{}",
          "part_names_json": '["body", "cap"]', "part_affordances_json": "[[5], [6]]", "mesh": "", "row": 1}]
     pq.write_table(_table(objects, ingest_layout.OBJECT_COLUMNS), ingest / ingest_layout.OBJECTS_TABLE)
@@ -132,10 +133,11 @@ def fake_upstream(root: Path):
         {**base, "sample_id": "bottle-u000-001", "object_id": "bottle-u000", "category": "bottle", "pool": "unlabelled",
          "split": "test", "label": -1, "target_part": "body"}]
     pq.write_table(_table(samples, ingest_layout.SAMPLE_COLUMNS), ingest / ingest_layout.SAMPLES_TABLE)
-    verdicts = [{"sample_id": "mug-l000-000", "label": HANDLE_GRASP, "status": "labelled", "confidence": 1.0, "round": 0},
-                {"sample_id": "mug-l000-001", "label": NO_GRASP, "status": "labelled", "confidence": 1.0, "round": 0},
-                {"sample_id": "bottle-u000-000", "label": TWIST, "status": "pseudo", "confidence": 0.99, "round": 1},
-                {"sample_id": "bottle-u000-001", "label": -1, "status": "unresolved", "confidence": 0.4, "round": -1}]
+    verdicts = [
+        {"sample_id": "mug-l000-000", "label": HANDLE_GRASP, "status": "labelled", "confidence": 1.0, "round": 0},
+        {"sample_id": "mug-l000-001", "label": NO_GRASP, "status": "labelled", "confidence": 1.0, "round": 0},
+        {"sample_id": "bottle-u000-000", "label": TWIST, "status": "pseudo", "confidence": 0.99, "round": 1},
+        {"sample_id": "bottle-u000-001", "label": -1, "status": "unresolved", "confidence": 0.4, "round": -1}]
     pq.write_table(_table(verdicts, labels_layout.LABEL_COLUMNS), labels / labels_layout.LABELS_TABLE)
     return {"ingest": types.SimpleNamespace(path=ingest), "pseudo_label": types.SimpleNamespace(path=labels)}
 
@@ -143,7 +145,7 @@ def fake_upstream(root: Path):
 def run_stage(tmp_path, upstream, **params):
     out = tmp_path / "out"
     out.mkdir(parents=True)
-    ctx = Context("instructions", "k", InstructionsParams(encoder="hashing", **params), 0, out, upstream, None,
+    ctx = Context("instructions", "k", InstructionsParams(encoder="hashing", **params), 0, out, upstream, {}, None,
                   Logger("instructions"))
     run(ctx)
     return out, ctx
@@ -152,8 +154,8 @@ def run_stage(tmp_path, upstream, **params):
 def test_stage_writes_instructions_for_classed_samples_only_with_their_embeddings(tmp_path):
     out, ctx = run_stage(tmp_path, fake_upstream(tmp_path), per_sample=3)
     rows = layout.read_instructions(out)
-    assert [r["instruction_id"] for r in rows] == [f"{s}/{k}" for s in ("mug-l000-000", "mug-l000-001", "bottle-u000-000")
-                                                   for k in range(3)]
+    classed = ("mug-l000-000", "mug-l000-001", "bottle-u000-000")
+    assert [r["instruction_id"] for r in rows] == [f"{s}/{k}" for s in classed for k in range(3)]
     assert {r["sample_id"]: r["label"] for r in rows}["bottle-u000-000"] == TWIST       # the pseudo-label
     assert {r["part"] for r in rows if r["sample_id"] == "bottle-u000-000"} == {"cap"}
     assert all(r["backend"] == "template" for r in rows)

@@ -7,8 +7,8 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 import pytest
 
-from stages.instructions import llm
 from schemas.taxonomy import HANDLE_GRASP, TWIST
+from stages.instructions import llm
 
 
 class ChatServer:

@@ -1,7 +1,6 @@
 """point_affordance: the metrics against their definitions, the loss against eqs. 13–17, the network's
 shapes and shared geometry, a toy task it must learn from the text alone, resumable training, and the
 ground truth taken from the parts' affordances."""
-import types
 
 import numpy as np
 import pytest
@@ -104,9 +103,10 @@ def toy_train(tmp_path, **kw):
     texts = ["Press the top of the ball.", "Support the ball from below."]
     emb = encode(texts, "hashing", 8, 2, Logger("t"))
     rows = [{"object_row": o, "text_row": t, "label": (PRESS, SUPPORT)[t]} for o in range(4) for t in (0, 1)]
-    ctx = Context("point_affordance", "k", toy_params(**kw), 0, tmp_path, {}, None, Logger("point_affordance"))
+    ctx = Context("point_affordance", "k", toy_params(**kw), 0, tmp_path, {}, {}, None, Logger("point_affordance"))
     model, stats = train(ctx, objects, emb, rows, data.ground_truth(objects, rows))
-    return model, stats, objects, emb, rows
+    assert not set(stats) & set(ctx.timings)
+    return model, {**stats, "timings": ctx.timings}, objects, emb, rows
 
 
 def test_the_network_learns_which_half_the_text_asks_for(tmp_path):
@@ -118,14 +118,30 @@ def test_the_network_learns_which_half_the_text_asks_for(tmp_path):
 
 
 def test_training_killed_after_a_checkpoint_resumes_to_the_same_weights(tmp_path):
-    straight, _, *_ = toy_train(tmp_path / "a", steps=6, checkpoint_every=3)
+    straight, first, *_ = toy_train(tmp_path / "a", steps=6, checkpoint_every=3)
     # run b stops after its step-3 checkpoint (as if killed); its rerun resumes from it
     toy_train(tmp_path / "b", steps=6, checkpoint_every=3)
     assert not (tmp_path / "b" / "_checkpoints" / "train" / "step-6").exists()
     resumed, stats, *_ = toy_train(tmp_path / "b", steps=6, checkpoint_every=3)
-    assert stats["train_resumed_from_step"] == 3 and stats["train_steps_run"] == 3
+    # the run's facts are timings (the manifest), not figures
+    assert first["timings"]["train_resumed_from_step"] == 0 and first["timings"]["train_steps_run"] == 6
+    assert stats["timings"]["train_resumed_from_step"] == 3 and stats["timings"]["train_steps_run"] == 3
     for (k, a), b in zip(straight.state_dict().items(), resumed.state_dict().values()):
         assert torch.equal(a, b), k
+
+
+def test_a_resumed_training_reports_the_same_final_losses(tmp_path):
+    # the window of the last steps' losses (longer than the 3 steps run after the resume) is in the checkpoint
+    _, straight, *_ = toy_train(tmp_path / "a", steps=8, checkpoint_every=5)
+    toy_train(tmp_path / "b", steps=8, checkpoint_every=5)
+    _, resumed, *_ = toy_train(tmp_path / "b", steps=8, checkpoint_every=5)
+    assert resumed["timings"]["train_resumed_from_step"] == 5
+    def figures(stats):
+        return {k: v for k, v in stats.items() if k != "timings"}
+
+    assert set(figures(straight)) == {"train_loss_final", "train_focal_final", "train_dice_final"}
+    assert figures(resumed) == figures(straight)
+    assert not {"train_seconds", "train_steps_per_s", "train_resumed_from_step"} & set(figures(straight))
 
 
 def test_ground_truth_is_the_named_part_affording_the_instructed_action_or_all_that_do(tmp_path):
@@ -135,9 +151,9 @@ def test_ground_truth_is_the_named_part_affording_the_instructed_action_or_all_t
     from schemas import ingest as layout
 
     (tmp_path / "objects").mkdir()
-    pq.write_table(pa.Table.from_pylist([{"object_id": "mug-0", "category": "mug", "split": "test", "row": 0,
-                                          "part_names_json": '["body", "handle", "bottom"]',
-                                          "part_affordances_json": "[[5, 4], [1, 4], []]"}]), tmp_path / layout.OBJECTS_TABLE)
+    mug = {"object_id": "mug-0", "category": "mug", "split": "test", "row": 0,
+           "part_names_json": '["body", "handle", "bottom"]', "part_affordances_json": "[[5, 4], [1, 4], []]"}
+    pq.write_table(pa.Table.from_pylist([mug]), tmp_path / layout.OBJECTS_TABLE)
     xyz = cloud(64)[None]
     np.save(tmp_path / layout.OBJECT_POINTS, xyz)
     np.save(tmp_path / layout.OBJECT_NORMALS, xyz)
@@ -148,7 +164,8 @@ def test_ground_truth_is_the_named_part_affording_the_instructed_action_or_all_t
              (LIFT, ""), (LIFT, "bottom")]
     rows = data.action_rows([{"instruction_id": f"s/{k}", "object_id": "mug-0", "label": label, "part": name,
                               "text_row": 0} for k, (label, name) in enumerate(asked)], objects, "test")
-    assert [r["label"] for r in rows] == [HANDLE_GRASP, WRAP_GRASP, SUPPORT, LIFT, LIFT, LIFT]   # Null instructs no region
+    # Null instructs no region
+    assert [r["label"] for r in rows] == [HANDLE_GRASP, WRAP_GRASP, SUPPORT, LIFT, LIFT, LIFT]
     gt = data.ground_truth(objects, rows).astype(bool)
     assert np.array_equal(gt[0], part[0] == 1)
     assert np.array_equal(gt[1], part[0] == 0)

@@ -17,7 +17,6 @@ from stages.pseudo_label.params import PseudoLabelParams
 from tests.stages.toy_ingest import CLASSES, TOY, make_toy_ingest, run_stage
 
 
-
 def one_hot_probs(predicted, confidence):
     probs = np.full((len(predicted), NUM_CLASSES), 0.0)
     probs[np.arange(len(predicted)), predicted] = confidence
@@ -30,7 +29,8 @@ def test_sigma_rule_threshold_is_mean_minus_k_std_of_correct_val_confidences_per
     conf = np.array([0.9, 0.8, 0.7, 0.95, 0.99, 0.3])
     predicted = np.array([1, 1, 1, 5, 5, 1])
     truth = np.array([1, 1, 1, 5, 5, 5])  # the last one is wrong: it does not count
-    limits = filtering.thresholds(PseudoLabelParams(min_val_per_class=2), NUM_CLASSES, one_hot_probs(predicted, conf), truth)
+    limits = filtering.thresholds(PseudoLabelParams(min_val_per_class=2), NUM_CLASSES, one_hot_probs(predicted, conf),
+                                  truth)
     assert limits[1].source == "class" and limits[1].n == 3
     assert limits[1].value == pytest.approx(0.8 - 3 * 0.1)
     assert limits[5].value == pytest.approx(0.97 - 3 * np.std([0.95, 0.99], ddof=1))
@@ -58,7 +58,8 @@ def test_rule_all_accepts_everything_and_rule_fixed_uses_its_threshold():
     probs = one_hot_probs(np.array([0, 2]), np.array([0.11, 0.5]))
     everything = filtering.thresholds(PseudoLabelParams(rule="all"), NUM_CLASSES, probs, np.array([0, 2]))
     assert filtering.accept(probs, everything).all()
-    fixed = filtering.thresholds(PseudoLabelParams(rule="fixed", fixed_threshold=0.4), NUM_CLASSES, probs, np.array([0, 2]))
+    fixed = filtering.thresholds(PseudoLabelParams(rule="fixed", fixed_threshold=0.4), NUM_CLASSES, probs,
+                                 np.array([0, 2]))
     assert filtering.accept(probs, fixed).tolist() == [False, True]
 
 
@@ -116,7 +117,8 @@ def test_malformed_verdict_rows_name_the_file_line_and_field(tmp_path, body, lin
 
 def test_verdict_file_without_a_required_column_is_refused(tmp_path):
     path = write(tmp_path, "sample_id,verdict\nmug-u000-001,correct\n")
-    with pytest.raises(verdicts.VerdictError, match=r"line 1: missing column\(s\) corrected_label, annotator, created_at"):
+    missing = r"line 1: missing column\(s\) corrected_label, annotator, created_at"
+    with pytest.raises(verdicts.VerdictError, match=missing):
         verdicts.read_round(path, SHEET)
 
 
@@ -194,8 +196,8 @@ def test_sampling_and_grouping_have_point_bert_shapes_and_are_deterministic():
 
 def test_classifier_gives_logits_per_class_and_ignores_the_order_of_groups():
     torch.manual_seed(0)
-    model = PointBertClassifier.from_params(PseudoLabelParams(**{k: TOY[k] for k in
-                                            ("width", "depth", "heads", "token_hidden", "head_hidden")}), NUM_CLASSES).eval()
+    sizes = {k: TOY[k] for k in ("width", "depth", "heads", "token_hidden", "head_hidden")}
+    model = PointBertClassifier.from_params(PseudoLabelParams(**sizes), NUM_CLASSES).eval()
     groups, centres = torch.randn(3, 8, 8, cloud.CHANNELS), torch.randn(3, 8, 3)
     order = torch.randperm(8)
     with torch.no_grad():
@@ -241,7 +243,8 @@ def test_toy_classes_are_learnt_and_accepted_labels_are_measured_against_the_tru
     for t in rounds["rounds"][0]["thresholds"]:
         assert m[f"round1_threshold_class{t['class']}"] == t["value"]
         assert t["source"] in filtering.SOURCES
-    assert {t["source"] for t in rounds["rounds"][0]["thresholds"] if t["class"] not in CLASSES} <= {"pooled", "fallback"}
+    sources = {t["source"] for t in rounds["rounds"][0]["thresholds"] if t["class"] not in CLASSES}
+    assert sources <= {"pooled", "fallback"}
     assert (out / layout.CONFUSION_PNG).stat().st_size > 0
 
 
@@ -264,7 +267,9 @@ def test_verdicts_validate_correct_rename_wrong_and_drop_wrong_without_a_class(t
     assert len(items) >= 4
     reviews = tmp / "reviews"
     reviews.mkdir()
-    other = lambda name: next(a for a in AFFORDANCES if a != name)
+    def other(name):
+        return next(a for a in AFFORDANCES if a != name)
+
     with open(reviews / "round-1.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(verdicts.COLUMNS)
@@ -308,7 +313,8 @@ def test_a_training_round_killed_midway_resumes_to_the_same_weights(tmp_path, to
         return PointBertClassifier.from_params(params, NUM_CLASSES)
 
     whole = fresh()
-    train_round(whole, *data, 4, params, Checkpointer(tmp_path / "a", 1000), 11, Logger("test"))
+    straight = train_round(whole, *data, 4, params, Checkpointer(tmp_path / "a", 1000), 11, Logger("test"))
+    assert straight["resumed_from_step"] == 0 and straight["final_loss"] is not None
 
     class Crash(Exception):
         pass
@@ -322,8 +328,20 @@ def test_a_training_round_killed_midway_resumes_to_the_same_weights(tmp_path, to
     with pytest.raises(Crash):
         train_round(fresh(), *data, 4, params, CrashingCheckpointer(tmp_path / "b", 5), 11, Logger("test"))
     resumed = fresh()
-    train_round(resumed, *data, 4, params, Checkpointer(tmp_path / "b", 5), 11, Logger("test"))
+    again = train_round(resumed, *data, 4, params, Checkpointer(tmp_path / "b", 5), 11, Logger("test"))
     for (name, a), b in zip(whole.state_dict().items(), resumed.state_dict().values()):
+        assert torch.equal(a, b), name
+    assert again["resumed_from_step"] == 5
+    assert again["final_loss"] == straight["final_loss"]   # the last epoch's losses ride in the checkpoint
+
+    # killed after the round's last checkpoint (before predicting): the rerun trains no step, and
+    # reports the same final loss and the same weights
+    after = fresh()
+    last = train_round(after, *data, 4, params, Checkpointer(tmp_path / "a", 1000), 11, Logger("test"))
+    assert last["resumed_from_step"] == last["steps"] == straight["steps"]
+    assert {k: v for k, v in last.items() if k != "resumed_from_step"} == \
+        {k: v for k, v in straight.items() if k != "resumed_from_step"}
+    for (name, a), b in zip(whole.state_dict().items(), after.state_dict().values()):
         assert torch.equal(a, b), name
 
 
@@ -333,7 +351,8 @@ def test_adding_a_verdict_file_changes_the_stage_key(tmp_path):
     from pipeline.store import Store
 
     def key():
-        engine = Engine(load_dag(), Store(tmp_path / "store"), "tiny", {"pseudo_label": {"reviews": str(tmp_path / "r")}})
+        overrides = {"pseudo_label": {"reviews": str(tmp_path / "r")}}
+        engine = Engine(load_dag(), Store(tmp_path / "store"), "tiny", overrides)
         return engine.plan("pseudo_label").key
 
     missing = key()
@@ -354,7 +373,9 @@ def test_augmentation_turns_groups_and_centres_together_about_the_up_axis():
     assert torch.allclose(g[..., :3].norm(dim=-1), groups[..., :3].norm(dim=-1), atol=1e-5)
     assert not torch.allclose(c, centres)
     # the same turn for a sample's groups and its centres: absolute positions rotate rigidly
-    distances = lambda x: (x[:, :, None] - x[:, None]).norm(dim=-1)
+    def distances(x):
+        return (x[:, :, None] - x[:, None]).norm(dim=-1)
+
     before = (groups[..., :3] + centres[:, :, None]).reshape(4, -1, 3)
     after = (g[..., :3] + c[:, :, None]).reshape(4, -1, 3)
     assert torch.allclose(distances(before), distances(after), atol=1e-4)

@@ -40,7 +40,8 @@ def mug_ingest(tmp_path_factory):
     points, normals, part_index = sample_surface(inst, 1024, rng)
     (root / ingest.MESH_DIR).mkdir(parents=True)
     trimesh.Trimesh(inst.mesh.vertices, inst.mesh.faces, process=False).export(root / ingest.MESH_DIR / "mug-l000.obj")
-    for name, array in ((ingest.OBJECT_POINTS, points), (ingest.OBJECT_NORMALS, normals), (ingest.OBJECT_PART_INDEX, part_index)):
+    for name, array in ((ingest.OBJECT_POINTS, points), (ingest.OBJECT_NORMALS, normals),
+                        (ingest.OBJECT_PART_INDEX, part_index)):
         np.save(root / name, np.asarray(array)[None])
     obj = {"object_id": "mug-l000", "category": "mug", "params_json": json.dumps(inst.params),
            "part_names_json": json.dumps(list(inst.part_names)),
@@ -81,7 +82,8 @@ def test_a_hidden_part_leaves_the_picture_and_the_rest_stays_where_it_was(mug_in
     from stages.render_views.scene import PartsScene, part_colours
 
     _, _, inst = mug_ingest
-    scene = PartsScene(inst.mesh, np.asarray(inst.face_part), part_colours(len(inst.parts), np.random.default_rng(0), 1.0))
+    colours = part_colours(len(inst.parts), np.random.default_rng(0), 1.0)
+    scene = PartsScene(inst.mesh, np.asarray(inst.face_part), colours)
     handle = inst.part_index("handle")
     _, whole = scene.render(90.0, -20.0, 96, 40.0, 0.95)
     rgb, without = scene.render(90.0, -20.0, 96, 40.0, 0.95, hidden=(handle,))

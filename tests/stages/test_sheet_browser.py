@@ -10,7 +10,8 @@ from schemas.taxonomy import AFFORDANCES
 from tests.stages.toy_ingest import make_toy_ingest, run_stage
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
-pytestmark = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install -y chromium)")
+pytestmark = pytest.mark.skipif(CHROMIUM is None,
+                                reason="Debian's chromium is not installed (apt-get install -y chromium)")
 
 
 def test_sheet_marked_in_chromium_saves_verdicts_that_the_stage_applies(tmp_path):

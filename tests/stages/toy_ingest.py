@@ -12,6 +12,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from schemas import ingest as layout
+from schemas.outputs import arrow_schema
 
 CLASSES = (1, 5, 7)                      # Handle-grasp, Wrap-grasp, Support: the other classes are absent
 # hand above, beside or below the ball: classes that a turn about the up axis (z) leaves unchanged
@@ -21,11 +22,6 @@ OBJECT_POINTS, HAND_POINTS = 128, 64
 TOY = dict(num_points=64, groups=8, group_size=8, token_hidden=8, width=16, depth=1, heads=2, head_hidden=32,
            epochs=100, round_epochs=5, batch_size=8, max_rounds=3, sheet_size=6, sheet_image_px=48, min_val_per_class=2)
 SPLITS = {"labelled": ("train",) * 4 + ("val",) * 2 + ("test",) * 2, "unlabelled": ("train",) * 4}
-
-
-def _types(columns):
-    kinds = {"string": pa.string(), "int16": pa.int16(), "int32": pa.int32(), "float32": pa.float32(), "bool": pa.bool_()}
-    return pa.schema([(n, kinds[k]) for n, k in columns.items()])
 
 
 def _pose(centre) -> dict:
@@ -63,10 +59,11 @@ def make_toy_ingest(root: Path, per_instance: int = 2, seed: int = 0) -> Path:
     np.save(root / layout.OBJECT_POINTS, np.stack(points).astype(np.float32))
     np.save(root / layout.HAND_POINTS.format(shard=0), np.stack(hands).astype(np.float32))
     np.save(root / layout.KEYPOINTS.format(shard=0), np.zeros((len(hands), 21, 3), np.float32))
-    pq.write_table(pa.Table.from_pylist(objects, schema=_types(layout.OBJECT_COLUMNS)), root / layout.OBJECTS_TABLE)
-    pq.write_table(pa.Table.from_pylist(samples, schema=_types(layout.SAMPLE_COLUMNS)), root / layout.SAMPLES_TABLE)
-    pq.write_table(pa.Table.from_pylist(truth, schema=pa.schema([("sample_id", pa.string()), ("label", pa.int16())])),
-                   root / layout.SEALED_TRUTH)
+    pq.write_table(pa.Table.from_pylist(objects, schema=arrow_schema(layout.OBJECT_COLUMNS)),
+                   root / layout.OBJECTS_TABLE)
+    pq.write_table(pa.Table.from_pylist(samples, schema=arrow_schema(layout.SAMPLE_COLUMNS)),
+                   root / layout.SAMPLES_TABLE)
+    pq.write_table(pa.Table.from_pylist(truth, schema=arrow_schema(layout.TRUTH_COLUMNS)), root / layout.SEALED_TRUTH)
     return root
 
 
@@ -81,7 +78,7 @@ def run_stage(tmp_path: Path, ingest: Path, reviews: Path, name: str = "out", **
     params = PseudoLabelParams(**{**TOY, "reviews": str(reviews), **overrides})
     out = tmp_path / name
     out.mkdir()
-    ctx = Context("pseudo_label", "test", params, 0, out, {"ingest": Artifact("ingest", "toy", ingest)}, None,
-                  Logger("pseudo_label"))
+    ctx = Context("pseudo_label", "test", params, 0, out, {"ingest": Artifact("ingest", "toy", ingest)},
+                  {"reviews": Path(params.reviews)}, None, Logger("pseudo_label"))
     run(ctx)
     return out, ctx.metrics

@@ -30,10 +30,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hoi.mano import MODEL_ENV, model_path
+from pipeline.registry import resolve_input
 
 SYNTHETIC = "synthetic"
 ROLES = ("labelled", "unlabelled")
-REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 @dataclass(frozen=True)
@@ -62,8 +62,7 @@ class SourceSpec:
 
     @property
     def path(self) -> Path:
-        p = Path(self.root).expanduser()
-        return p if p.is_absolute() else REPO_ROOT / p
+        return resolve_input(self.root)
 
     def __str__(self) -> str:
         return f"{self.format}:{self.root}@{self.role}"

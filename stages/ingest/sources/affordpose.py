@@ -20,8 +20,18 @@ from pathlib import Path
 import numpy as np
 
 from schemas.taxonomy import ACTIONS, AFFORDANCES, CATEGORIES, NO_GRASP
-from stages.ingest.sources.common import (DatasetError, ImportedGrasp, ImportedObject, array, check_metres, need,
-                                          parse_obj_lines, quat_wxyz_to_matrix, relative, split_by_fractions)
+from stages.ingest.sources.common import (
+    DatasetError,
+    ImportedGrasp,
+    ImportedObject,
+    array,
+    check_metres,
+    need,
+    parse_obj_lines,
+    quat_wxyz_to_matrix,
+    relative,
+    split_by_fractions,
+)
 
 HAND_VERTICES = 946
 MM = 1e-3
@@ -32,7 +42,8 @@ POINT_LABELS = frozenset(range(len(AFFORDANCES))) - {NO_GRASP}   # id 2 is a han
 def discover(root: Path) -> list[Path]:
     files = sorted(root.glob("*/*/*/*.json"))
     if not files:
-        raise DatasetError(root, "(dataset)", "layout", "no <class>/<obj_id>/<obj_id>_<Affordance>/<n>.json files found")
+        raise DatasetError(root, "(dataset)", "layout",
+                           "no <class>/<obj_id>/<obj_id>_<Affordance>/<n>.json files found")
     return files
 
 
@@ -63,9 +74,11 @@ def read_file(path: Path, root: Path, spec, params) -> tuple[ImportedObject, Imp
     data = _load_json(path, record)
     category = category_of(str(need(data, "class_name", path, record)))
     if category not in CATEGORIES:
-        raise DatasetError(path, record, "class_name", f"unknown category {data['class_name']!r}; expected one of {', '.join(CATEGORIES)}")
+        raise DatasetError(path, record, "class_name", f"unknown category {data['class_name']!r}; "
+                                                       f"expected one of {', '.join(CATEGORIES)}")
     if category != category_of(class_dir):
-        raise DatasetError(path, record, "class_name", f"{data['class_name']!r} disagrees with its folder {class_dir!r}")
+        raise DatasetError(path, record, "class_name",
+                           f"{data['class_name']!r} disagrees with its folder {class_dir!r}")
     label = _affordance(need(data, "afford_name", path, record), afford_dir, obj_id, path, record)
 
     R_o = quat_wxyz_to_matrix(need(data, "quat_obj", path, record), path, record, "quat_obj")
@@ -75,29 +88,33 @@ def read_file(path: Path, root: Path, spec, params) -> tuple[ImportedObject, Imp
     dofs = array(need(data, "dofs", path, record), (16,), path, record, "dofs")
     hand_v, hand_f, _ = parse_obj_lines(need(data, "rhand_mesh", path, record), path, record, "rhand_mesh")
     if len(hand_v) != HAND_VERTICES:
-        raise DatasetError(path, record, "rhand_mesh", f"has {len(hand_v)} vertices, expected {HAND_VERTICES} (the GraspIt hand)")
+        raise DatasetError(path, record, "rhand_mesh",
+                           f"has {len(hand_v)} vertices, expected {HAND_VERTICES} (the GraspIt hand)")
     check_metres(hand_v, path, record, "rhand_mesh", max_extent_m=0.5)
     palm_gap = float(np.linalg.norm(hand_v - t_h, axis=1).min())
     if palm_gap > PALM_TO_MESH_MAX_M:
         raise DatasetError(path, record, "rhand_trans", f"puts the palm {palm_gap * 100:.1f} cm from the hand mesh; "
                                                         f"expected millimetres")
-    obj_v, obj_f, labels = parse_obj_lines(need(data, "object_mesh", path, record), path, record, "object_mesh", labelled=True)
+    obj_v, obj_f, labels = parse_obj_lines(need(data, "object_mesh", path, record), path, record, "object_mesh",
+                                           labelled=True)
     check_metres(obj_v, path, record, "object_mesh")
     bad = sorted(set(labels.tolist()) - POINT_LABELS)
     if bad:
         raise DatasetError(path, record, "object_mesh", f"per-vertex affordance id(s) {bad} are not part labels "
                                                         f"(expected {sorted(POINT_LABELS)})")
 
-    # world → object frame: x_o = R_oᵀ (x_w − t_o)
-    to_obj = lambda x: (x - t_o) @ R_o
     from scipy.spatial.transform import Rotation
+
+    # world → object frame: x_o = R_oᵀ (x_w − t_o)
+    def to_obj(x):
+        return (x - t_o) @ R_o
 
     palm_rot = R_o.T @ R_h
     quat = Rotation.from_matrix(palm_rot).as_quat()[[3, 0, 1, 2]]
     object_id = f"affordpose-{category}-{obj_id}"
     obj = ImportedObject(object_id, category, split_by_fractions(obj_id, params.split_fractions), spec.role,
-                         obj_v, obj_f, labels, {"format": "affordpose", "class_name": data["class_name"], "obj_id": obj_id,
-                                                "mesh_file": rel})
+                         obj_v, obj_f, labels, {"format": "affordpose", "class_name": data["class_name"],
+                                                "obj_id": obj_id, "mesh_file": rel})
     pose = {"root_trans": to_obj(t_h[None])[0], "root_quat_wxyz": quat * np.sign(quat[0] or 1), "dofs": dofs,
             "source_record": {"file": rel, "afford_name": data["afford_name"]}}
     grasp = ImportedGrasp(f"affordpose-{obj_id}-{AFFORDANCES[label]}-{path.stem}", object_id, label, "graspit16", pose,

@@ -8,10 +8,11 @@ from pathlib import Path
 
 import numpy as np
 
+from schemas import errors
 from schemas.ingest import SPLITS
 
 
-class DatasetError(ValueError):
+class DatasetError(errors.DatasetError):
     """Bad input: `<file>: record <record>: field '<field>': <problem>`."""
 
     def __init__(self, file: Path | str, record: str, field_name: str, problem: str):
@@ -145,9 +146,10 @@ def _parse_obj_fast(lines: list, labelled: bool):
     """Vectorised parse of well-formed `v` / `f` lines (AffordPose meshes have ~15k vertices per file);
     None when anything is irregular, and the line-by-line parser reports it."""
     try:
-        v_text = [l[2:] for l in lines if l.startswith("v ")]
-        f_text = [l[2:] for l in lines if l.startswith("f ")]
-        if len(v_text) + len(f_text) != sum(1 for l in lines if l[:2] in ("v ", "f ")) or not v_text or not f_text:
+        v_text = [line[2:] for line in lines if line.startswith("v ")]
+        f_text = [line[2:] for line in lines if line.startswith("f ")]
+        mesh_lines = sum(1 for line in lines if line[:2] in ("v ", "f "))
+        if len(v_text) + len(f_text) != mesh_lines or not v_text or not f_text:
             return None
         f_joined = " ".join(f_text)
         if "/" in f_joined:
@@ -195,7 +197,8 @@ def load_mesh(path: Path, record: str, name: str = "mesh"):
         mesh = trimesh.load(path, process=False, force="mesh", skip_materials=True)
     except Exception as e:   # trimesh raises many types for unreadable files
         raise DatasetError(path, record, name, f"cannot be read as a mesh ({type(e).__name__}: {e})") from None
-    v, f = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), np.float64), np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), np.int64)
+    v = np.asarray(getattr(mesh, "vertices", np.zeros((0, 3))), np.float64)
+    f = np.asarray(getattr(mesh, "faces", np.zeros((0, 3))), np.int64)
     if len(v) == 0 or len(f) == 0:
         raise DatasetError(path, record, name, f"is an empty mesh ({len(v)} vertices, {len(f)} faces)")
     if not np.isfinite(v).all():

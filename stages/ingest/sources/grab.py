@@ -26,8 +26,17 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.ingest.sources.common import (DatasetError, ImportedGrasp, ImportedObject, array, load_mesh, load_npz,
-                                          need, relative, rodrigues)
+from stages.ingest.sources.common import (
+    DatasetError,
+    ImportedGrasp,
+    ImportedObject,
+    array,
+    load_mesh,
+    load_npz,
+    need,
+    relative,
+    rodrigues,
+)
 from stages.ingest.sources.mano_grasps import MANOGrasps
 
 SUBJECTS = tuple(f"s{i}" for i in range(1, 11))
@@ -102,7 +111,8 @@ def _read_sequence(path: Path, root: Path) -> dict:
     data = load_npz(path, record)
     obj_name = str(np.asarray(data["obj_name"]).item()) if "obj_name" in data else match.group(1)
     if obj_name != match.group(1):
-        raise DatasetError(path, record, "obj_name", f"{obj_name!r} disagrees with the file name's object {match.group(1)!r}")
+        raise DatasetError(path, record, "obj_name",
+                           f"{obj_name!r} disagrees with the file name's object {match.group(1)!r}")
     rhand, obj = _item(data, "rhand", path, record), _item(data, "object", path, record)
     hp = need(rhand, "params", path, f"{record} rhand")
     op = need(obj, "params", path, f"{record} object")

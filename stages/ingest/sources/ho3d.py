@@ -18,8 +18,17 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.ingest.sources.common import (DatasetError, ImportedGrasp, ImportedObject, array, load_mesh, load_pickle,
-                                          need, relative, rodrigues)
+from stages.ingest.sources.common import (
+    DatasetError,
+    ImportedGrasp,
+    ImportedObject,
+    array,
+    load_mesh,
+    load_pickle,
+    need,
+    relative,
+    rodrigues,
+)
 from stages.ingest.sources.mano_grasps import MANOGrasps
 
 SPLITS = {"train": "train", "evaluation": "test"}
@@ -51,8 +60,9 @@ def read(spec, params, env) -> tuple[list[ImportedObject], list[ImportedGrasp]]:
         if r["name"] not in objects:
             objects[r["name"]] = _object(root, r, spec)
         R, t = r["obj_rot"], r["obj_trans"]
-        hands.add(r["sample_id"], objects[r["name"]], r["hand_pose"][:3], r["hand_pose"][3:], r["betas"], r["hand_trans"],
-                  r["path"], r["record"], rot=R.T, trans=-R.T @ t, wrist_field="handTrans", source=r["source"])
+        hands.add(r["sample_id"], objects[r["name"]], r["hand_pose"][:3], r["hand_pose"][3:], r["betas"],
+                  r["hand_trans"], r["path"], r["record"], rot=R.T, trans=-R.T @ t, wrist_field="handTrans",
+                  source=r["source"])
         progress.advance()
     grasps = hands.grasps()
     for r, g in zip(records, grasps):   # a sample keeps its sequence's split, whatever its object's
@@ -64,10 +74,14 @@ def _read_meta(path: Path, split: str, root: Path) -> dict:
     seq = path.parent.parent.name
     record = f"{seq}/{path.stem}"
     data = load_pickle(path, record)
-    get = lambda key: need(data, key, path, record)
+
+    def get(key):
+        return need(data, key, path, record)
+
     name = get("objName")
     if not isinstance(name, str) or name not in OBJECTS:
-        raise DatasetError(path, record, "objName", f"unknown object {name!r}; expected a HO-3D YCB id ({', '.join(OBJECTS)})")
+        raise DatasetError(path, record, "objName",
+                           f"unknown object {name!r}; expected a HO-3D YCB id ({', '.join(OBJECTS)})")
     hand_pose = array(get("handPose"), (48,), path, record, "handPose")
     obj_rot = rodrigues(array(get("objRot"), (3,), path, record, "objRot"))[0]
     fields = {key: array(get(key), (3,), path, record, key) for key in ("handTrans", "objTrans")}
@@ -79,7 +93,8 @@ def _read_meta(path: Path, split: str, root: Path) -> dict:
                                                      f"OpenGL camera has z < 0 (is it in the OpenCV frame?)")
     cam = array(get("camMat"), (3, 3), path, record, "camMat")
     camera_from_object = np.eye(4)
-    camera_from_object[:3, :3], camera_from_object[:3, 3] = OPENGL_TO_OPENCV @ obj_rot, OPENGL_TO_OPENCV @ fields["objTrans"]
+    camera_from_object[:3, :3] = OPENGL_TO_OPENCV @ obj_rot
+    camera_from_object[:3, 3] = OPENGL_TO_OPENCV @ fields["objTrans"]
     return {"path": path, "record": record, "name": name, "hand_pose": hand_pose,
             "betas": array(get("handBeta"), (10,), path, record, "handBeta"), "hand_trans": fields["handTrans"],
             "obj_rot": obj_rot, "obj_trans": fields["objTrans"], "sample_id": f"ho3d-{split}-{seq}-{path.stem}",
@@ -91,7 +106,8 @@ def _read_meta(path: Path, split: str, root: Path) -> dict:
 def _object(root: Path, r: dict, spec) -> ImportedObject:
     mesh = root / MODEL_FILE.format(name=r["name"])
     if not mesh.is_file():
-        raise DatasetError(r["path"], r["record"], "objName", f"no YCB model for {r['name']!r} at {relative(mesh, root)}")
+        raise DatasetError(r["path"], r["record"], "objName",
+                           f"no YCB model for {r['name']!r} at {relative(mesh, root)}")
     v, f = load_mesh(mesh, r["name"])
     # HO-3D reuses its objects across splits: the object's split is that of its first frame seen
     return ImportedObject(f"ho3d-{r['name']}", r["name"], r["split"], spec.role, v, f, None,

@@ -14,14 +14,13 @@ from collections import Counter
 import numpy as np
 
 from pipeline.shards import seed_sequence
-from schemas.ingest import UNLABELLED
+from schemas.ingest import SOURCES, UNLABELLED
 from schemas.taxonomy import AFFORDANCES
 from stages.ingest.sources import FORMATS, parse
 from stages.ingest.sources.common import ImportedGrasp, ImportedObject
 
 CONTACT_M = 0.005   # REFERENCE "contact ratio": any hand point within 5 mm of the object
 CONTACT_SURFACE_POINTS = 8192
-SOURCES_FILE = "objects/sources.json"
 
 
 class Env:
@@ -97,10 +96,12 @@ def object_result(obj: ImportedObject, grasps: list[ImportedGrasp], params, env)
     parts, part_index, point_label = _parts(obj, sampler)
     dense = SurfaceSampler(obj.faces, obj.vertices, CONTACT_SURFACE_POINTS, env.rng("contact-surface", obj.object_id))
     tree = cKDTree(np.concatenate([dense(obj.vertices), obj.vertices]))
-    hand_points = np.stack([env.hand_sampler(g, params.hand_points)(g.hand_vertices) for g in grasps]).astype(np.float32)
+    hand_points = np.stack([env.hand_sampler(g, params.hand_points)(g.hand_vertices)
+                            for g in grasps]).astype(np.float32)
     for g in grasps:   # a dataset's hand meshes are the bulk of its records: let them go once sampled
         g.hand_vertices = None
-    keypoints = np.stack([np.full((21, 3), np.nan) if g.keypoints is None else g.keypoints for g in grasps]).astype(np.float32)
+    keypoints = np.stack([np.full((21, 3), np.nan) if g.keypoints is None else g.keypoints
+                          for g in grasps]).astype(np.float32)
     distance, _ = tree.query(hand_points.reshape(-1, 3), distance_upper_bound=CONTACT_M)
     contact = (distance.reshape(len(grasps), -1) < CONTACT_M).any(1)
     samples = []
@@ -116,7 +117,8 @@ def object_result(obj: ImportedObject, grasps: list[ImportedGrasp], params, env)
         # params_json holds a synthetic instance's generator parameters: a dataset object has none
         "object": {"object_id": obj.object_id, "category": obj.category, "pool": obj.pool, "split": obj.split,
                    "params_json": "{}", "part_names_json": json.dumps(names),
-                   "part_affordances_json": json.dumps([[p] if p else [] for p in parts] if obj.vertex_labels is not None else [[]])},
+                   "part_affordances_json": json.dumps([[p] if p else [] for p in parts]
+                                                       if obj.vertex_labels is not None else [[]])},
         "mesh_vertices": obj.vertices, "mesh_faces": obj.faces,
         "points": points, "normals": normals, "part_index": part_index, "point_label": point_label,
         "hand_points": hand_points, "keypoints": keypoints, "samples": samples, "source": obj.meta,
@@ -125,7 +127,7 @@ def object_result(obj: ImportedObject, grasps: list[ImportedGrasp], params, env)
 
 def write_sources(ctx, results: list[dict]) -> None:
     """objects/sources.json: each object's dataset identifiers (format, the dataset's ids, mesh file)."""
-    ctx.write_json(SOURCES_FILE, {r["object"]["object_id"]: r["source"] for r in results})
+    ctx.write_json(SOURCES, {r["object"]["object_id"]: r["source"] for r in results})
 
 
 def _parts(obj: ImportedObject, sampler) -> tuple[list[int], np.ndarray, np.ndarray]:
@@ -151,7 +153,10 @@ def metrics(objects: list[dict], samples: list[dict]) -> dict[str, float]:
     out: dict[str, float] = {"objects": len(objects), "samples": len(samples),
                              "samples_labelled": sum(s["pool"] == "labelled" for s in samples),
                              "samples_unlabelled": sum(s["pool"] == "unlabelled" for s in samples)}
-    fmt = lambda row: row["object_id"].split("-", 1)[0]
+
+    def fmt(row):
+        return row["object_id"].split("-", 1)[0]
+
     for name, n in sorted(Counter(fmt(o) for o in objects).items()):
         out[f"objects_{name}"] = n
     for name, n in sorted(Counter(fmt(s) for s in samples).items()):

@@ -52,7 +52,10 @@ class MANOGrasps:
         from hoi.mano import reframe
 
         layer = self.env.mano()
-        stack = lambda k: np.stack([it[k] for it in items])
+
+        def stack(key):
+            return np.stack([it[key] for it in items])
+
         go, betas, transl = stack("go"), stack("betas"), stack("transl")
         with torch.no_grad():
             hand_pose = layer.full_pose(torch.as_tensor(stack("hp"), dtype=layer.dtype)).double().numpy()   # (B, 45)

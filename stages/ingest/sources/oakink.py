@@ -21,8 +21,17 @@ from pathlib import Path
 
 import numpy as np
 
-from stages.ingest.sources.common import (DatasetError, ImportedGrasp, ImportedObject, array, hash_bucket, load_mesh,
-                                          load_pickle, need, relative)
+from stages.ingest.sources.common import (
+    DatasetError,
+    ImportedGrasp,
+    ImportedObject,
+    array,
+    hash_bucket,
+    load_mesh,
+    load_pickle,
+    need,
+    relative,
+)
 from stages.ingest.sources.mano_grasps import MANOGrasps
 
 SHAPE_DIR = "shape/oakink_shape_v2"
@@ -76,7 +85,8 @@ def _read_params(path: Path, root: Path) -> dict:
     virtual_id = parts[3] if len(parts) == 5 else None
     record = "/".join(parts[:-1])
     if category not in CATEGORIES:
-        raise DatasetError(path, record, "category", f"unknown category {category!r}; expected one of {', '.join(CATEGORIES)}")
+        raise DatasetError(path, record, "category",
+                           f"unknown category {category!r}; expected one of {', '.join(CATEGORIES)}")
     for name, value in (("obj_id", raw_id), ("virtual obj_id", virtual_id)):
         if value is not None and not ID_PATTERN.match(value):
             raise DatasetError(path, record, name, f"{value!r} is not a 6-character OakInk object id")
@@ -91,7 +101,8 @@ def _read_params(path: Path, root: Path) -> dict:
     intent, seq = _intent(path.parent if virtual_id is None else path.parent.parent, raw_id, record)
     obj_id = virtual_id or raw_id
     return {"path": path, "record": record, "category": category, "obj_id": obj_id, "raw_obj_id": raw_id,
-            "virtual": virtual_id is not None, "object_id": f"oakink-{obj_id}", "pose": pose, "shape": shape, "tsl": tsl,
+            "virtual": virtual_id is not None, "object_id": f"oakink-{obj_id}", "pose": pose, "shape": shape,
+            "tsl": tsl,
             "sample_id": "oakink-" + "-".join(parts[:-1]),
             "source_record": {"file": relative(path, root), "intent": intent, "sequence": seq, "grasp_id": grasp_id}}
 
@@ -109,7 +120,8 @@ def _intent(grasp_dir: Path, raw_id: str, record: str) -> tuple[str, str]:
         raise DatasetError(path, record, "intent", f"unknown intent code {code!r}; expected one of "
                                                    f"{', '.join(f'{k} ({v})' for k, v in INTENTS.items())}")
     if seq_obj != raw_id:
-        raise DatasetError(path, record, "source.txt", f"names object {seq_obj!r}, but the grasp is filed under {raw_id!r}")
+        raise DatasetError(path, record, "source.txt",
+                           f"names object {seq_obj!r}, but the grasp is filed under {raw_id!r}")
     return INTENTS[code], text
 
 
@@ -154,5 +166,5 @@ def _object(r: dict, meta: _Meta, spec) -> ImportedObject:
     v, f = load_mesh(path, r["obj_id"])
     v = v - (v.min(0) + v.max(0)) / 2   # OakInk's hand parameters are in the bbox-centred frame
     return ImportedObject(r["object_id"], r["category"], split_of(r["obj_id"]), spec.role, v, f, None,
-                          {"format": "oakink", "obj_id": r["obj_id"], "virtual": r["virtual"], "raw_obj_id": r["raw_obj_id"],
-                           "mesh_file": relative(path, meta.root)})
+                          {"format": "oakink", "obj_id": r["obj_id"], "virtual": r["virtual"],
+                           "raw_obj_id": r["raw_obj_id"], "mesh_file": relative(path, meta.root)})

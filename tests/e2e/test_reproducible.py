@@ -1,0 +1,22 @@
+"""The tiny DAG built a second time, one stage at a time, gives the bytes of the session's build (which ran
+stages side by side): every stage is bit-reproducible on one machine, and the scheduler changes nothing."""
+import hashlib
+import json
+
+from tests.e2e.dag import artifact, graspline
+
+
+def file_hashes(folder):
+    return {p.relative_to(folder).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file() and p.name not in ("manifest.json", "stage.log")}
+
+
+def test_the_tiny_dag_built_again_one_stage_at_a_time_is_byte_identical(store, tmp_path):
+    again = tmp_path / "again"
+    graspline("run", "--jobs", "1", store=again)
+    for stage in sorted(p.name for p in store.iterdir() if (p / "current.json").exists()):
+        first, second = artifact(store, stage), artifact(again, stage)
+        assert first.name == second.name, f"{stage}: keys differ"
+        assert file_hashes(first) == file_hashes(second), f"{stage}: bytes differ"
+    side_by_side = [json.loads(line) for line in (store / "pseudo_label" / "log.jsonl").read_text().splitlines()]
+    assert any(r.get("alongside") for r in side_by_side if r["event"] == "ran")

@@ -1,0 +1,120 @@
+"""kill -9 inside the training stages (tiny pseudo_label and point_affordance) and rerun: every file of
+the artifacts but manifest.json and logs is byte-identical to an uninterrupted run's. Run facts and
+timings (seconds, the step a training resumed from, per-map times) live in the manifest's "timings".
+
+A smaller /work/shared/checks/engine-resume-training: one ingest, one clean run, and two kill moments.
+The check kills at fractions of the clean run's time; on the tiny profile the trainings' checkpointed
+stretches are a few seconds of a ~40 s run (and move with the machine's load), so here each moment is
+a checkpoint appearing, so that the rerun surely resumes a training from one."""
+import hashlib
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from tests.e2e.dag import REPO, artifact, graspline
+from tests.helpers import kill_group, wait_for
+
+STAGES = ("pseudo_label", "instructions", "point_affordance")
+# (training stage, checkpoint folder, how many of its checkpoints trigger the kill)
+MOMENTS = {
+    # round 1 done (its last checkpoint is the round's end) and round 2 checkpointed: the rerun trains
+    # nothing of round 1 and must still report its final loss
+    "pseudo_label round 2": ("pseudo_label", "round-2", 1),
+    # point_affordance past its second checkpoint: the rerun's loss window starts from the checkpoint's
+    "point_affordance step 20": ("point_affordance", "train", 2),
+}
+
+
+def start(*args, store: Path) -> subprocess.Popen:
+    """The real DAG's CLI (tiny profile) in a process group of its own, so kill_group reaches its workers."""
+    env = {k: v for k, v in os.environ.items() if k not in ("GRASPLINE_STAGES", "GRASPLINE_STORE")}
+    return subprocess.Popen([sys.executable, "-m", "pipeline.cli", *args, "--profile", "tiny", "--store", str(store)],
+                            env=env, cwd=REPO, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+
+
+def hashes(store: Path) -> dict[str, str]:
+    """{stage/relpath: sha256} over the training stages' current artifacts, without manifest.json and logs."""
+    out = {}
+    for stage in STAGES:
+        folder = artifact(store, stage)
+        for p in sorted(folder.rglob("*")):
+            if p.is_file() and p.name != "manifest.json" and not p.name.endswith(".log"):
+                out[f"{stage}/{p.relative_to(folder).as_posix()}"] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+def trial_store(ingested: Path, folder: Path) -> Path:
+    """A fresh store holding only the shared ingest (and the store's .cache)."""
+    folder.mkdir(parents=True)
+    shutil.copytree(ingested / "ingest", folder / "ingest")
+    if (ingested / ".cache").exists():
+        shutil.copytree(ingested / ".cache", folder / ".cache")
+    return folder
+
+
+@pytest.fixture(scope="module")
+def ingested(tmp_path_factory) -> Path:
+    store = tmp_path_factory.mktemp("resume") / "ingest-store"
+    graspline("run", "ingest", store=store)
+    return store
+
+
+@pytest.fixture(scope="module")
+def clean(ingested, tmp_path_factory):
+    """The uninterrupted run's store."""
+    store = trial_store(ingested, tmp_path_factory.mktemp("resume") / "clean")
+    graspline("run", *STAGES, store=store)
+    return store
+
+
+def test_figures_are_in_metrics_and_run_facts_in_the_manifest_timings(clean):
+    store = clean
+    point = artifact(store, "point_affordance")
+    metrics = json.loads((point / "metrics.json").read_text())
+    timings = json.loads((point / "manifest.json").read_text())["timings"]
+    facts = ("train_seconds", "train_steps_run", "train_steps_per_s", "train_resumed_from_step", "inference_ms_per_map")
+    assert not set(facts) & set(metrics) and set(facts) <= set(timings)
+    assert timings["train_resumed_from_step"] == 0 and timings["train_steps_run"] > 0
+    assert "train_loss_final" in metrics
+    label = artifact(store, "pseudo_label")
+    rounds = json.loads((label / "rounds.json").read_text())["rounds"]
+    timings = json.loads((label / "manifest.json").read_text())["timings"]
+    assert all("seconds" not in r and r["final_loss"] is not None for r in rounds if r["epochs"])
+    assert all(f"round{r['round']}_seconds" in timings for r in rounds)
+
+
+def checkpoints(store: Path, stage: str, name: str) -> list[Path]:
+    return sorted(store.glob(f"{stage}/.partial/*/_checkpoints/{name}/step-*"))
+
+
+@pytest.mark.parametrize("moment", MOMENTS)
+def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(ingested, clean, moment, tmp_path):
+    reference = clean
+    stage, name, count = MOMENTS[moment]
+    store = trial_store(ingested, tmp_path / "store")
+    proc = start("run", *STAGES, store=store)
+    try:
+        wait_for(lambda: len(checkpoints(store, stage, name)) >= count or proc.poll() is not None, timeout_s=600)
+    finally:
+        ended = proc.poll() is not None
+        if not ended:
+            kill_group(proc)
+    assert not ended, f"the run ended before {moment}'s checkpoint: nothing was interrupted"
+    graspline("run", *STAGES, store=store)
+    want, got = hashes(reference), hashes(store)
+    assert sorted(got) == sorted(want)
+    assert [f for f in want if want[f] != got[f]] == []
+    # the rerun resumed the training from the checkpoints the kill left
+    timings = json.loads((artifact(store, stage) / "manifest.json").read_text())["timings"]
+    if stage == "pseudo_label":
+        rounds = json.loads((artifact(store, stage) / "rounds.json").read_text())["rounds"]
+        assert timings["round1_resumed_from_step"] == rounds[0]["steps"] > 0
+        assert timings["round2_resumed_from_step"] > 0
+    else:
+        assert timings["train_resumed_from_step"] >= 20
