@@ -37,10 +37,14 @@ class HashCache:
         except (FileNotFoundError, ValueError):
             self.entries = {}
 
-    def file_hash(self, path: Path) -> str:
-        st = path.stat()
+    def file_hash(self, path: Path, st: os.stat_result | None = None) -> str:
+        """The file's sha256, from the cache when its stamp is unchanged (`st`: its stat, if at hand).
+        Entries are keyed by the absolute path, not the resolved one: resolving costs a system call per
+        path component, which dominated a no-op run; a path reached through a symlink is merely hashed
+        once more under its own name."""
+        st = st or path.stat()
         stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
-        key = str(path.resolve())
+        key = os.path.abspath(path)
         entry = self.entries.get(key)
         if entry and entry[:3] == stamp:
             return entry[3]
@@ -51,7 +55,7 @@ class HashCache:
     def remember(self, path: Path, digest: str) -> None:
         """Record a hash computed elsewhere (for files just written)."""
         st = path.stat()
-        self._set(str(path.resolve()), [st.st_size, st.st_mtime_ns, st.st_ino, digest])
+        self._set(os.path.abspath(path), [st.st_size, st.st_mtime_ns, st.st_ino, digest])
 
     def merge(self, entries: dict[str, list]) -> None:
         """Take in entries another process computed (a stage built in its own process)."""

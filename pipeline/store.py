@@ -88,11 +88,13 @@ class Store:
             return f"{folder / MANIFEST}: key {manifest.get('key')!r} does not match its folder"
         for relpath, entry in manifest["files"].items():
             path = folder / relpath
-            if not path.is_file():
+            try:
+                st = path.stat()
+            except FileNotFoundError:
                 return f"{path}: missing"
-            if path.stat().st_size != entry["size"]:
-                return f"{path}: size {path.stat().st_size} B, manifest says {entry['size']} B"
-            digest = sha256_file(path) if deep else self.hashes.file_hash(path)
+            if st.st_size != entry["size"]:
+                return f"{path}: size {st.st_size} B, manifest says {entry['size']} B"
+            digest = sha256_file(path) if deep else self.hashes.file_hash(path, st)
             if digest != entry["sha256"]:
                 return f"{path}: content hash differs from the manifest"
         return None
