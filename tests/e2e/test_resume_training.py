@@ -2,7 +2,8 @@
 the artifacts but manifest.json and logs is byte-identical to an uninterrupted run's. Run facts and
 timings (seconds, the step a training resumed from, per-map times) live in the manifest's "timings".
 
-A smaller /work/shared/checks/engine-resume-training: one ingest, one clean run, and two kill moments.
+A smaller /work/shared/checks/engine-resume-training: the session's tiny store is the clean run, and two
+kill moments.
 The check kills at fractions of the clean run's time; on the tiny profile the trainings' checkpointed
 stretches are a few seconds of a ~40 s run (and move with the machine's load), so here each moment is
 a checkpoint appearing, so that the rerun surely resumes a training from one."""
@@ -59,17 +60,14 @@ def trial_store(ingested: Path, folder: Path) -> Path:
 
 
 @pytest.fixture(scope="module")
-def ingested(tmp_path_factory) -> Path:
-    store = tmp_path_factory.mktemp("resume") / "ingest-store"
-    graspline("run", "ingest", store=store)
+def ingested(store) -> Path:
+    """The session's tiny store (conftest.py): its ingest is the trials' input."""
     return store
 
 
 @pytest.fixture(scope="module")
-def clean(ingested, tmp_path_factory):
-    """The uninterrupted run's store."""
-    store = trial_store(ingested, tmp_path_factory.mktemp("resume") / "clean")
-    graspline("run", *STAGES, store=store)
+def clean(store):
+    """The uninterrupted run: the session's build of the training stages (no test changes that store)."""
     return store
 
 
