@@ -21,6 +21,8 @@ import sys
 from functools import lru_cache
 from pathlib import Path
 
+from pipeline.hashing import save_cache
+
 EXCLUDED_PACKAGES = ("pipeline",)
 NOT_INSTALLED = "not installed"
 
@@ -138,10 +140,7 @@ class SourceTree:
     def save(self) -> None:
         if not (self.dirty and self.cache_path):
             return
-        self.cache_path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.cache_path.with_name(f"{self.cache_path.name}.{os.getpid()}.tmp")
-        tmp.write_text(json.dumps(self._cache, separators=(",", ":")))
-        os.replace(tmp, self.cache_path)
+        save_cache(self.cache_path, self._cache)
         self.dirty = False
 
 
