@@ -103,10 +103,9 @@ def test_sweep_builds_every_combination_once_and_tabulates_over_seeds(tmp_path):
     assert first.count("numbers: ran") == 4
     (table,) = store.glob("sweeps/numbers-*.json")
     rows = json.loads(table.read_text())["rows"]
-    counts = {r["n"]: r for r in rows if r["metric"] == "count"}
     assert sorted((r["mean"], r["sd"], r["n"]) for r in rows if r["metric"] == "count") == [(20, 0, 2), (24, 0, 2)]
     means = [r for r in rows if r["metric"] == "mean"]
-    assert all(r["min"] <= r["mean"] <= r["max"] and r["sd"] > 0 for r in means) and counts
+    assert len(means) == 2 and all(r["min"] <= r["mean"] <= r["max"] and r["sd"] > 0 for r in means)
     assert (store / "sweeps" / table.with_suffix(".csv").name).exists()
     second = graspline(*args, store=store).stdout
     assert "ran" not in second and second.count("up to date") == 4
