@@ -22,14 +22,12 @@ import traceback
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from pipeline.executors import THREAD_VARS, ShardError, make_executor
+from pipeline.executors import THREAD_VARS, ShardError, die_with_parent, make_executor
 from pipeline.keys import params_dict
 from pipeline.locking import exclusive
 from pipeline.progress import Logger
 from pipeline.store import METRICS, Store
 from schemas.errors import GrasplineError, SchemaError, StageFailed
-
-PR_SET_PDEATHSIG = 1  # prctl(2): the kernel sends the child this signal when its parent dies
 
 
 @dataclass(frozen=True)
@@ -68,7 +66,7 @@ class BuildResult:
 
 def child_main(spec: BuildSpec, conn) -> None:
     """Entry point of the build process: isolate, build, send the result back through `conn`."""
-    _die_with_parent()
+    die_with_parent()
     isolate(spec.threads, spec.seed, spec.stage, spec.libraries)
     store = Store(Path(spec.store_root))
     try:
@@ -224,15 +222,3 @@ def _library_versions() -> dict[str, str]:
             except PackageNotFoundError:
                 out[name] = getattr(sys.modules[name], "__version__", "unknown")
     return out
-
-
-def _die_with_parent() -> None:
-    """A build process must not outlive the run that started it (a killed run leaves no orphan)."""
-    if sys.platform.startswith("linux"):
-        import ctypes
-        import signal
-
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
-        except OSError:
-            pass

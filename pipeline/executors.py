@@ -7,6 +7,7 @@ cores a machine has, and two workers do not fight over two cores.
 from __future__ import annotations
 
 import os
+import sys
 import traceback
 
 from pipeline.shards import Shard, run_shard
@@ -23,7 +24,24 @@ class ShardError(RuntimeError):
         self.details = details
 
 
+PR_SET_PDEATHSIG = 1  # prctl(2): the kernel sends the child this signal when its parent dies
+
+
+def die_with_parent() -> None:
+    """A build or shard process must not outlive the process that started it (a killed run leaves no
+    orphan computing on)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        except OSError:
+            pass
+
+
 def _init_worker():
+    die_with_parent()
     for var in THREAD_VARS:
         os.environ[var] = "1"
 

@@ -46,7 +46,7 @@ class NumbersParams:
 def numbers_shard(shard):
     import numpy as np
 
-    trace(f"shard {shard.index}")
+    trace(f"shard {shard.index} pid {os.getpid()}")
     time.sleep(shard.params.sleep_s)
     if shard.index == shard.params.fail_shard:
         raise RuntimeError(f"boom in shard {shard.index}")

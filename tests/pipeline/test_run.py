@@ -59,6 +59,27 @@ def test_kill_9_during_sharded_stage_resumes_byte_identical(tmp_path, kill_after
     assert artifact_hashes(store, "numbers") == artifact_hashes(clean, "numbers")
 
 
+def running(pid: int) -> bool:
+    """Whether the process exists and is not a zombie."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="parent-death signals are Linux's")
+def test_a_killed_run_leaves_no_build_or_shard_process_computing_on(tmp_path):
+    store, trace = tmp_path / "store", tmp_path / "trace"
+    proc = start("run", "numbers", *TINY, "--param", "numbers.sleep_s=30", "--param", "numbers.n=40",
+                 "--workers", "2", store=store, trace=trace)
+    wait_for(lambda: trace.exists() and len(trace_lines(trace)) >= 2)
+    shard_pids = {int(line.split()[3]) for line in trace_lines(trace)}
+    proc.kill()  # the run alone, not its process group: its children must follow it by themselves
+    proc.wait()
+    wait_for(lambda: not any(running(pid) for pid in shard_pids), timeout_s=20)
+
+
 def test_kill_9_during_training_resumes_from_checkpoint_byte_identical(tmp_path):
     slow = ("--param", "train.sleep_s=0.05")
     clean = tmp_path / "clean"
