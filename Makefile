@@ -1,4 +1,10 @@
-# graspline: `make all` runs the whole DAG on the synthetic world; `make test` runs the tests.
+# graspline: `make all` runs the whole DAG on the synthetic world; `make test` runs the tests;
+# `make help` lists every target.
+SHELL := bash
+.SHELLFLAGS := -eu -o pipefail -c
+.DELETE_ON_ERROR:
+MAKEFLAGS += --warn-undefined-variables
+
 PROFILE ?= default
 SOURCE ?=
 ARGS ?=
@@ -7,15 +13,13 @@ PYTHON ?= python3.11
 VENV := .venv
 GRASPLINE := $(VENV)/bin/graspline
 STAMP := $(VENV)/.installed
-# Shared libraries that pip cannot bring, with the Debian package that brings each.
-SYSTEM_LIBS := libusb-1.0.so.0:libusb-1.0-0
 # One make target per stage, named after it with dashes; added as stages land.
 STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance
 RUN = $(GRASPLINE) run --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
-.PHONY: setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate
+.PHONY: help setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate
 
-setup: $(STAMP)
+setup: $(STAMP) ## the virtual environment in .venv, with graspline installed editable (the default goal)
 
 $(STAMP): pyproject.toml | system
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
@@ -23,62 +27,59 @@ $(STAMP): pyproject.toml | system
 	$(VENV)/bin/python -m pip install -q -e '.[test]' --config-settings editable_mode=compat
 	@touch $@
 
-system:
-	@missing=""; for pair in $(SYSTEM_LIBS); do lib=$${pair%%:*}; pkg=$${pair##*:}; \
-	  ldconfig -p 2>/dev/null | grep -q "$$lib" || missing="$$missing $$pkg"; done; \
-	if [ -n "$$missing" ]; then \
-	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	    echo "installing system packages:$$missing"; \
-	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $$missing; \
-	  else echo "graspline needs system packages:$$missing -- run: sudo apt-get install -y$$missing"; exit 1; fi; fi
-	@command -v chromium >/dev/null || { if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
-	  echo "installing system package: chromium (headless browser for the validation-sheet test)"; \
-	  apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; \
-	  else echo "the validation-sheet browser test needs chromium (skipped without it) -- run: sudo apt-get install -y chromium"; fi; }
+system: ## the system packages pip cannot bring (libusb; chromium for the sheet test), installed when root
+	@.ci/system-packages
+
+# Each `target: … ## text` line gives one row; the stage targets share theirs, `%` standing for the stage.
+help: ## this list
+	@awk -F ':[^#]*## ' -v stages='$(STAGES)' '/^[$$a-z][^:]*:[^=#]*## / { \
+	  n = split($$1 == "$$(STAGES)" ? stages : $$1, names, " "); \
+	  for (i = 1; i <= n; i++) { stage = names[i]; gsub(/-/, "_", stage); text = $$2; gsub(/%/, stage, text); \
+	    printf "  %-24s %s\n", names[i], text } }' $(MAKEFILE_LIST)
 
 # The scheduler runs every stage whose upstream is built, side by side within the machine's cores
 # (`--jobs`), longest remaining path first; same keys and bytes as one stage at a time.
-all: setup
+all: setup ## build the whole DAG (PROFILE=tiny|default|full, SOURCE=format:path, ARGS=...)
 	$(RUN)
 
-$(STAGES): setup
+$(STAGES): setup ## build % and what is stale upstream
 	$(RUN) $(subst -,_,$@)
 
-test: setup
+test: setup ## ruff, then the tests (ARGS: pytest's, e.g. ARGS=tests/pipeline)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/python -m pytest -q $(ARGS)
 
 # A stage over seeds and param values: make sweep STAGE=pseudo_label ARGS="--seeds 0,1,2 --metrics test_accuracy"
-sweep: setup
+sweep: setup ## build STAGE over seeds and param values, and tabulate its metrics (ARGS="--seeds 0,1,2 ...")
 	$(GRASPLINE) sweep $(STAGE) --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
-bench: setup
-	$(VENV)/bin/python -m bench $(ARGS)
+bench: setup ## measure speed, JSON in bench/results/ (ARGS=engine ... picks benchmarks; default: all)
+	$(GRASPLINE) bench $(ARGS)
 
-status: setup
+status: setup ## each stage: up to date, stale (why) or missing
 	$(GRASPLINE) status --profile $(PROFILE)
 
-verify: setup
+verify: setup ## re-hash every file of the current artifacts
 	$(GRASPLINE) verify --profile $(PROFILE)
 
-lock: setup
+lock: setup ## write every stage's key and artifact digest to graspline.lock
 	$(GRASPLINE) lock --profile $(PROFILE)
 
-dag: setup
+dag: setup ## the stages and what each reads
 	$(GRASPLINE) dag
 
-gc: setup
+gc: setup ## delete artifacts no profile points at and no lock names (ARGS=--dry-run)
 	$(GRASPLINE) gc $(ARGS)
 
 # Fill the next round's verdicts from the sealed truth (synthetic world only; annotator "SIMULATED …").
-review-simulate: setup
-	$(VENV)/bin/python -m stages.pseudo_label.simulate_review --profile $(PROFILE) $(ARGS)
+review-simulate: setup ## simulated verdicts for pseudo_label's next sheet (ARGS="--round K --overwrite")
+	$(GRASPLINE) review-simulate --profile $(PROFILE) $(ARGS)
 
 # The image branch: Table 1's rows (pathways x size head, and one view per object) as action_affordance
 # runs, then a table of their cross-validated figures; simulated verdicts on the segmentation sheet.
 .PHONY: ablation review-simulate-images
-ablation: setup
-	$(VENV)/bin/python -m stages.action_affordance.ablation --profile $(PROFILE) $(ARGS)
+ablation: setup ## Table 1's rows as action_affordance builds, and their table
+	$(GRASPLINE) ablation --profile $(PROFILE) $(ARGS)
 
-review-simulate-images: setup
-	$(VENV)/bin/python -m stages.action_segmentation.simulate --profile $(PROFILE) $(ARGS)
+review-simulate-images: setup ## simulated verdicts on action_segmentation's sheet (ARGS="--annotators N")
+	$(GRASPLINE) review-simulate-images --profile $(PROFILE) $(ARGS)

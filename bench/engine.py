@@ -50,8 +50,9 @@ def run() -> dict:
 
 
 def _default_dag_noop(runs: int = 11) -> dict:
-    """A no-op `graspline run` of the whole default DAG, whole process, median of `runs` (the default
-    profile's store: $GRASPLINE_STORE or ./artifacts; skipped unless every stage there is up to date)."""
+    """A no-op `graspline run` of the whole default DAG, whole process, median of `runs` (in the store
+    `graspline bench --store` names, which it sets as $GRASPLINE_STORE; skipped unless every stage there
+    is up to date)."""
     env = {k: v for k, v in os.environ.items() if k != "GRASPLINE_STAGES"}
     store = env.get("GRASPLINE_STORE") or str(REPO / "artifacts")
     status = subprocess.run([sys.executable, "-m", "pipeline.cli", "status", "--profile", "default", "--store", store],

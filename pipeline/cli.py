@@ -1,4 +1,5 @@
-"""`graspline`: run the DAG, sweep a stage over seeds and params, inspect and verify its artifacts."""
+"""`graspline`: run the DAG, sweep a stage over seeds and params, inspect and verify its artifacts;
+simulate reviews, run Table 1's ablation, measure speed."""
 from __future__ import annotations
 
 import argparse
@@ -16,9 +17,13 @@ def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="graspline", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
 
+    def store(sp, what="artifact store"):
+        sp.add_argument("--store", default=None, help=f"{what} (default: $GRASPLINE_STORE or ./artifacts)")
+        return sp
+
     def common(sp):
         sp.add_argument("--profile", default="default", help="tiny | default | full (default: default)")
-        sp.add_argument("--store", default=None, help="artifact store (default: $GRASPLINE_STORE or ./artifacts)")
+        store(sp)
         sp.add_argument("--param", action="append", default=[], metavar="STAGE.FIELD=VALUE",
                         help="override one stage param (repeatable); STAGE.seed=K sets a stage's seed")
         sp.add_argument("--mano-model", default=None, metavar="PATH",
@@ -57,6 +62,28 @@ def _parser() -> argparse.ArgumentParser:
     log.add_argument("stage")
     gc = common(sub.add_parser("gc", help="delete artifacts no profile points at and no lock names"))
     gc.add_argument("--dry-run", action="store_true")
+
+    review = common(sub.add_parser(
+        "review-simulate", help="fill a pseudo_label round's verdict file from the sealed truth (synthetic world)"))
+    review.add_argument("--round", type=int, default=None, metavar="K",
+                        help="round whose sheet to review (default: the first not reviewed)")
+    review.add_argument("--reviews", default=None, metavar="DIR",
+                        help="verdict folder (default: the artifact's `reviews` param)")
+    review.add_argument("--overwrite", action="store_true", help="replace an existing verdict file")
+    images = common(sub.add_parser(
+        "review-simulate-images", help="simulated verdicts on action_segmentation's sheet (synthetic world)"))
+    images.add_argument("--annotators", type=int, default=24, metavar="N", help="simulated annotators (default: 24)")
+    images.add_argument("--careless-share", type=float, default=0.2, metavar="SHARE",
+                        help="share of annotators who answer at random (default: 0.2)")
+    images.add_argument("--seed", type=int, default=0, metavar="K", help="seed of the annotators' choices (default: 0)")
+    images.add_argument("--out", default=None, metavar="CSV",
+                        help="CSV to write (default: simulated.csv in the artifact's reviews folder)")
+    building(common(sub.add_parser(
+        "ablation", help="Table 1's rows as action_affordance builds, then a table of their figures")))
+    bench = store(sub.add_parser("bench", help="measure speed; one JSON per benchmark in bench/results/"),
+                  what="the store whose built default DAG `engine` times a no-op run of; the others use temporary ones")
+    bench.add_argument("names", nargs="*", metavar="NAME",
+                       help="engine, ingest, importers, pseudo_label, point_affordance, image_branch (default: all)")
     return p
 
 
@@ -71,16 +98,20 @@ def _overrides(pairs: list[str]) -> dict[str, dict[str, str]]:
     return out
 
 
+def _store_path(args) -> Path:
+    return Path(args.store or os.environ.get("GRASPLINE_STORE") or "artifacts")
+
+
 def _engine(args, overrides: dict | None = None):
     from pipeline.registry import load_dag
     from pipeline.runner import Engine
     from pipeline.store import Store
 
-    store = Store(Path(args.store or os.environ.get("GRASPLINE_STORE") or "artifacts"))
+    store = Store(_store_path(args))
     if args.mano_model:  # stages read it from the environment, as the shard workers inherit it
         os.environ["GRASPLINE_MANO_MODEL"] = str(Path(args.mano_model).expanduser().resolve())
     extra = {}
-    if args.command in ("run", "sweep"):
+    if args.command in ("run", "sweep", "ablation"):
         extra = dict(executor=args.executor, workers=args.workers, ray_address=args.ray_address, jobs=args.jobs)
     overrides = _overrides(args.param) if overrides is None else overrides
     return Engine(load_dag(), store, args.profile, overrides, **extra)
@@ -148,10 +179,7 @@ def _status_against_lock(engine) -> int:
 
 def cmd_show(args):
     engine = _engine(args)
-    key = engine.store.current(args.stage).get(engine.profile)
-    if not key:
-        raise GrasplineError(f"{args.stage}: no artifact for profile {engine.profile!r}; run it first")
-    print(json.dumps(engine.store.artifact(args.stage, key).manifest, indent=1, sort_keys=True))
+    print(json.dumps(engine.store.current_artifact(args.stage, engine.profile).manifest, indent=1, sort_keys=True))
 
 
 def cmd_verify(args):
@@ -227,8 +255,45 @@ def cmd_gc(args):
     print(f"{'would free' if args.dry_run else 'freed'} {freed / 1e6:.1f} MB")
 
 
+def cmd_review_simulate(args):
+    from stages.pseudo_label.simulate_review import SIMULATED, simulate
+
+    engine = _engine(args)
+    path, n, wrong = simulate(engine.store, engine.profile, round_number=args.round, reviews=args.reviews,
+                              overwrite=args.overwrite)
+    print(f"review-simulate: wrote {path}: {n} verdicts ({wrong} wrong), annotator {SIMULATED!r}; "
+          "rerun pseudo_label to apply them")
+
+
+def cmd_review_simulate_images(args):
+    from stages.action_segmentation.simulate import write_verdicts
+
+    engine = _engine(args)
+    path, n = write_verdicts(engine.store, engine.profile, annotators=args.annotators,
+                             careless_share=args.careless_share, seed=args.seed,
+                             out=Path(args.out) if args.out else None)
+    print(f"review-simulate-images: wrote {n} simulated verdicts to {path}", file=sys.stderr)
+
+
+def cmd_ablation(args):
+    from stages.action_affordance.ablation import ablation
+
+    ablation(lambda overrides: _engine(args, overrides), _overrides(args.param))
+
+
+def cmd_bench(args):
+    from bench import measure
+
+    # bench.engine times a no-op of the DAG built in this store; it reads it from the environment,
+    # as its `graspline` subprocesses would
+    os.environ["GRASPLINE_STORE"] = str(_store_path(args).resolve())
+    measure(args.names)
+
+
 COMMANDS = {"run": cmd_run, "sweep": cmd_sweep, "status": cmd_status, "show": cmd_show, "verify": cmd_verify,
-            "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc}
+            "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc,
+            "review-simulate": cmd_review_simulate, "review-simulate-images": cmd_review_simulate_images,
+            "ablation": cmd_ablation, "bench": cmd_bench}
 
 
 if __name__ == "__main__":

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from pipeline.hashing import HashCache, sha256_file
+from schemas.errors import MissingArtifact
 
 MANIFEST = "manifest.json"
 METRICS = "metrics.json"
@@ -150,6 +151,13 @@ class Store:
             return json.loads((self.stage_dir(stage) / "current.json").read_text())
         except FileNotFoundError:
             return {}
+
+    def current_artifact(self, stage: str, profile: str) -> Artifact:
+        """The artifact `profile` points at; MissingArtifact when the stage was never built for it."""
+        key = self.current(stage).get(profile)
+        if not key:
+            raise MissingArtifact(self.root, stage, profile)
+        return self.artifact(stage, key)
 
     def set_current(self, stage: str, profile: str, key: str, event: str, **details) -> None:
         """Point `profile` at `key` and log it; writes nothing when it already points there."""

@@ -33,3 +33,16 @@ class StageFailed(GrasplineError):
     def __init__(self, message: str, traceback: str | None = None):
         super().__init__(message)
         self.traceback = traceback
+
+
+class UsageError(GrasplineError, ValueError):
+    """A command's argument asks for what is not there: an unknown benchmark, a round without a sheet,
+    a verdict file that only `--overwrite` may replace."""
+
+
+class MissingArtifact(GrasplineError):
+    """The store holds no artifact of a stage for the profile: the message says which, and to run it."""
+
+    def __init__(self, store, stage: str, profile: str):
+        super().__init__(f"{store}: no {stage} artifact for profile {profile!r}; "
+                         f"run `graspline run {stage} --profile {profile}` first")

@@ -1,6 +1,6 @@
 """Simulated annotators for the synthetic world's segmentation sheet (`make review-simulate-images`).
 
-    python -m stages.action_segmentation.simulate [--profile P] [--store DIR] [--annotators N] [--out CSV]
+    graspline review-simulate-images [--profile P] [--store DIR] [--annotators N] [--out CSV]
 
 Reads the current action_segmentation artifact of the profile, and writes verdicts (the format in
 reviews/action_segmentation/README.md) to its reviews folder as `simulated.csv`. A careful annotator
@@ -9,38 +9,35 @@ Gumbel noise; a careless one picks at random, catch trials included.
 """
 from __future__ import annotations
 
-import argparse
 import csv
-import json
-import os
-import sys
 from pathlib import Path
 
 import numpy as np
 
+from pipeline.registry import resolve_input
+from pipeline.store import Store
 from schemas import images as layout
 
-
-def artifact(store: Path, stage: str, key: str) -> Path:
-    return store / stage / key
+COLUMNS = ("stimulus_id", "annotator", "action", "created_at")
 
 
-def simulate(store: Path, profile: str, annotators: int, careless_share: float, seed: int) -> tuple[list[dict], Path]:
-    from pipeline.registry import resolve_input
-
-    current = store / "action_segmentation" / "current.json"
-    if not current.exists():
-        raise SystemExit(f"simulate: {current} not found: "
-                         f"run `graspline run action_segmentation --profile {profile}` first")
-    key = json.loads(current.read_text()).get(profile)
-    if key is None:
-        raise SystemExit(f"simulate: no action_segmentation artifact for profile {profile!r} in {store}")
-    seg = artifact(store, "action_segmentation", key)
-    manifest = json.loads((seg / "manifest.json").read_text())
-    render = artifact(store, "render_views", manifest["components"]["upstream"]["render_views"])
-    affordance = artifact(store, "action_affordance", manifest["components"]["upstream"]["action_affordance"])
-    rows = verdicts(seg, render, affordance, annotators, careless_share, seed)
-    return rows, resolve_input(manifest["params"]["reviews"])
+def write_verdicts(store: Store, profile: str, *, annotators: int, careless_share: float, seed: int,
+                   out: Path | None = None) -> tuple[Path, int]:
+    """Simulated verdicts on the sheet of the profile's current action_segmentation artifact, written to
+    `out` (default: `simulated.csv` in the artifact's reviews folder). Returns (the file, its rows)."""
+    seg = store.current_artifact("action_segmentation", profile)
+    manifest = seg.manifest
+    upstream = manifest["components"]["upstream"]
+    render = store.artifact_dir("render_views", upstream["render_views"])
+    affordance = store.artifact_dir("action_affordance", upstream["action_affordance"])
+    rows = verdicts(seg.path, render, affordance, annotators, careless_share, seed)
+    out = out or resolve_input(manifest["params"]["reviews"]) / "simulated.csv"
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with open(out, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=COLUMNS)
+        writer.writeheader()
+        writer.writerows(rows)
+    return out, len(rows)
 
 
 def verdicts(seg: Path, render: Path, affordance: Path, annotators: int, careless_share: float,
@@ -78,30 +75,3 @@ def verdicts(seg: Path, render: Path, affordance: Path, annotators: int, careles
             rows.append({"stimulus_id": s["stimulus_id"], "annotator": f"sim{k:03d}",
                          "action": layout.HAND_ACTIONS[int(choice)], "created_at": "1970-01-01T00:00:00Z"})
     return rows
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--profile", default="default")
-    ap.add_argument("--store", default=None, help="artifact store (default: $GRASPLINE_STORE or ./artifacts)")
-    ap.add_argument("--annotators", type=int, default=24)
-    ap.add_argument("--careless-share", type=float, default=0.2)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default=None, help="CSV to write (default: <reviews folder>/simulated.csv)")
-    args = ap.parse_args(argv)
-    from pipeline.registry import REPO_ROOT
-
-    store = Path(args.store or os.environ.get("GRASPLINE_STORE") or REPO_ROOT / "artifacts")
-    rows, folder = simulate(store, args.profile, args.annotators, args.careless_share, args.seed)
-    out = Path(args.out) if args.out else folder / "simulated.csv"
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with open(out, "w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=["stimulus_id", "annotator", "action", "created_at"])
-        writer.writeheader()
-        writer.writerows(rows)
-    print(f"wrote {len(rows)} simulated verdicts to {out}", file=sys.stderr)
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,14 +1,12 @@
 """The image branch on the tiny DAG: render_views → crowd_scores → action_affordance → action_segmentation."""
 import json
-import subprocess
-import sys
 
 import numpy as np
 import pyarrow.parquet as pq
 
 from schemas import images as layout
 from schemas import ingest
-from tests.e2e.dag import REPO, artifact, graspline
+from tests.e2e.dag import artifact, graspline
 
 
 def table(store, stage, name):
@@ -85,9 +83,7 @@ def test_action_segmentation_masks_ious_sheet_and_preview(store):
 
 def test_simulated_verdicts_flow_back_into_the_human_evaluation(store, tmp_path):
     verdicts = tmp_path / "reviews"
-    subprocess.run([sys.executable, "-m", "stages.action_segmentation.simulate", "--profile", "tiny",
-                    "--store", str(store), "--annotators", "6", "--out", str(verdicts / "simulated.csv")],
-                   cwd=REPO, check=True, capture_output=True)
+    graspline("review-simulate-images", "--annotators", "6", "--out", str(verdicts / "simulated.csv"), store=store)
     stimuli = table(store, "action_segmentation", layout.STIMULI_TABLE)
     graspline("run", "action_segmentation", "--param", f"action_segmentation.reviews={verdicts}", store=store)
     m = json.loads((artifact(store, "action_segmentation") / "metrics.json").read_text())

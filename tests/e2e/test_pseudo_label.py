@@ -1,17 +1,15 @@
 """pseudo_label on the tiny DAG: the labels contract, metrics and sheets, and the review loop through the
-CLI (simulated verdicts in, corrected labels out; a malformed verdict file stops the run)."""
+CLI (`graspline review-simulate` verdicts in, corrected labels out; a malformed verdict file stops the run)."""
 import csv
 import json
 import shutil
-import subprocess
-import sys
 
 import pyarrow.parquet as pq
 import pytest
 
 from schemas import ingest as ingest_layout
 from schemas import pseudo_label as layout
-from tests.e2e.dag import REPO, artifact, graspline
+from tests.e2e.dag import artifact, graspline
 
 
 def test_pseudo_label_labels_every_ingest_sample_and_reports_its_figures(store):
@@ -49,12 +47,13 @@ def own_store(store, tmp_path_factory):
 
 def test_simulated_review_is_applied_by_the_next_run(own_store, tmp_path):
     reviews = tmp_path / "reviews"
-    proc = subprocess.run([sys.executable, "-m", "stages.pseudo_label.simulate_review", "--profile", "tiny",
-                           "--store", str(own_store), "--reviews", str(reviews)],
-                          cwd=REPO, capture_output=True, text=True)
-    assert proc.returncode == 0, proc.stderr
+    out = graspline("review-simulate", "--reviews", str(reviews), store=own_store).stdout
+    assert f"review-simulate: wrote {reviews / 'round-1.csv'}" in out
     rows = list(csv.DictReader(open(reviews / "round-1.csv")))
     assert rows and all(r["annotator"].startswith("SIMULATED") for r in rows)
+    again = graspline("review-simulate", "--reviews", str(reviews), "--round", "1", store=own_store, check=False)
+    assert again.returncode == 1
+    assert again.stderr == f"graspline: {reviews / 'round-1.csv'} exists; pass --overwrite to replace it\n"
     before = artifact(own_store, "pseudo_label")
     out = graspline("run", "pseudo_label", "--param", f"pseudo_label.reviews={reviews}", store=own_store).stdout
     assert "pseudo_label: ran" in out
