@@ -44,6 +44,15 @@ class Primitives:
         n_mesh = len(self.names) - self.n_capsule - self.n_box
         return ("capsule",) * self.n_capsule + ("box",) * self.n_box + ("mesh",) * n_mesh
 
+    @property
+    def solid_index(self) -> list[int]:
+        """Indices of the capsules and boxes: every primitive but the mesh hulls (the forearm's)."""
+        return list(range(self.n_capsule + self.n_box))
+
+    def solids(self) -> "Primitives":
+        """The capsules and boxes alone (`solid_index`)."""
+        return self.select(self.solid_index)
+
     @staticmethod
     def from_spec(spec: HandSpec) -> "Primitives":
         geoms = sorted(spec.collisions, key=lambda c: KINDS.index(c.kind))

@@ -145,7 +145,7 @@ class ShadowHand:
     def signed_distance(self, points: torch.Tensor, link_poses: torch.Tensor, forearm: bool = True) -> torch.Tensor:
         """Query points (B, N, 3) -> (B, N) signed distance to the nearest collision primitive, negative
         inside; `forearm=False` skips the forearm hull (cheaper, for points near the fingers)."""
-        prims = self.primitives if forearm else self._hand_primitives()
+        prims = self.primitives if forearm else self.primitives.solids()
         return collision.primitive_distances(prims, link_poses, points).amin(-1)
 
     def inside(self, points: torch.Tensor, link_poses: torch.Tensor) -> torch.Tensor:
@@ -163,9 +163,6 @@ class ShadowHand:
     def self_penetration(self, link_poses: torch.Tensor) -> torch.Tensor:
         """(B, L, 4, 4) -> (B,) self-penetration energy in metres (see `self_collision.py`); 0 if free."""
         return self_collision.penetration_energy(self.self_collision, self.primitives, link_poses)
-
-    def _hand_primitives(self) -> collision.Primitives:
-        return self.primitives.select([i for i, k in enumerate(self.primitives.kinds) if k != "mesh"])
 
 
 def _transform(link_poses: torch.Tensor, link: torch.Tensor, local: torch.Tensor) -> torch.Tensor:

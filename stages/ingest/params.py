@@ -27,7 +27,14 @@ class IngestParams:
     1 try in 10–50, and on some instances never) then get more grasps where they can be had. Default
     profile, rescuing only requests with none: bag and pot Handle-grasp 9 and 8 with 3 or 5 rounds."""
     optimisation_steps: int = 25
-    """Adam steps of the grasp energy."""
+    """Adam steps of the grasp energy (hoi.grasp.energy)."""
+    contact_weight: float = 10.0
+    """w_c of the grasp energy: pulls each finger group the action needs onto the target part."""
+    penetration_weight: float = 200.0
+    """w_p of the grasp energy: pushes the hand out of the object, the object out of the hand and the
+    hand's links out of each other."""
+    prior_weight: float = 0.02
+    """w_q of the grasp energy: keeps the joints near the action's closed shape."""
     null_per_instance: int = 2
     """Null samples per instance: contact only on parts that afford nothing."""
     no_grasp_per_instance: int = 2

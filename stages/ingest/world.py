@@ -15,22 +15,22 @@ from schemas.taxonomy import AFFORDANCES, CATEGORIES, HOLDING_ACTIONS, HOOK_ACTI
 if TYPE_CHECKING:
     import torch
 
-    from stages.ingest.synthesis import Verdict
+    from hoi.grasp.judge import Verdict
 
 NO_GRASP_CLEARANCE_M = (0.01, 0.08)  # a No-grasp hand is this far from the object: near, not touching
 RESCUE_QUOTA = 2  # rescue rounds retry a request until it has this many accepted grasps
 
 
-def plan_instances(p) -> list[dict]:
+def plan_instances(params) -> list[dict]:
     """Every instance to build: id, category, pool, split. Each pool's instances of a category take
     consecutive places of a 10-long split pattern, from a place that moves on by 3 per category (so
     one instance per category still covers every split) and by half the pattern for the unlabelled
     pool; the pattern spreads each split's places evenly, so that 7 consecutive ones always hold a
     test and a val instance (with the splits in blocks, a category could get none)."""
-    pattern = split_pattern(p.split_fractions)
+    pattern = split_pattern(params.split_fractions)
     plan = []
     for c, category in enumerate(CATEGORIES):
-        for k, (pool, count) in enumerate(zip(POOLS, (p.labelled_instances, p.unlabelled_instances))):
+        for k, (pool, count) in enumerate(zip(POOLS, (params.labelled_instances, params.unlabelled_instances))):
             start = 3 * c + k * len(pattern) // 2
             for i in range(count):
                 plan.append({"object_id": f"{category}-{pool[0]}{i:03d}", "category": category, "pool": pool,
@@ -58,60 +58,77 @@ def build_instance(shard) -> dict:
     import torch
 
     from hoi import metrics
+    from hoi.grasp.scene import GraspScene
     from hoi.objects import generate, point_affordance, sample_surface
-    from hoi.objects.physics import convex_decomposition
     from hoi.objects.sdf import ObjectSDF
-    from hoi.physics import GraspSimulator
-    from stages.ingest.synthesis import GraspSynthesizer, judge
 
     (spec,) = shard.items
-    p, rng = shard.params, shard.rng()
+    params, rng = shard.params, shard.rng()
     torch.manual_seed(shard.torch_seed())
     instance = generate(spec["category"], rng)
-    points, normals, part_index = sample_surface(instance, p.object_points, rng)
+    points, normals, part_index = sample_surface(instance, params.object_points, rng)
     sdf = ObjectSDF(instance.mesh)
-    hand = _hand(p.hand_points)
-    synth = GraspSynthesizer(hand, points, normals, part_index, sdf, p.optimisation_steps)
-    null_parts = np.array([i for i, part in enumerate(instance.parts) if not part.affordances])
-    requests = [(a, i, p.candidates_per_action) for i, part in enumerate(instance.parts) for a in part.affordances]
-    if len(null_parts) and p.null_per_instance:
-        requests.append((NULL, null_parts, p.candidates_per_action))
+    scene = GraspScene(_hand(params.hand_points), points, normals, part_index, sdf)
     voxels = metrics.voxel_centres(instance.mesh.bounds)
-    voxels = voxels[sdf.contains(voxels)]
+    tried = _synthesise(scene, instance, voxels[sdf.contains(voxels)], spec["pool"], params, rng)
+    chosen = _choose(tried, params) + _no_grasps(scene, params.no_grasp_per_instance, rng)
+    return _pack(spec, instance, points, normals, part_index, point_affordance(instance, part_index),
+                 scene.hand, chosen, tried)
+
+
+def _requests(instance, params) -> list[tuple]:
+    """(action, part, candidates per round) for every action a part affords, and Null on the parts
+    that afford nothing (all of them in one request)."""
+    per_round = params.candidates_per_action
+    requests = [(a, i, per_round) for i, part in enumerate(instance.parts) for a in part.affordances]
+    null_parts = np.array([i for i, part in enumerate(instance.parts) if not part.affordances])
+    if len(null_parts) and params.null_per_instance:
+        requests.append((NULL, null_parts, per_round))
+    return requests
+
+
+def _synthesise(scene, instance, voxels: np.ndarray, pool: str, params, rng) -> list[Tried]:
+    """Rounds of place, close, refine and judge (stages.ingest.synthesis) until every request has
+    its grasps or the rounds run out; every judged candidate."""
+    from hoi.grasp.energy import EnergyWeights
+    from hoi.grasp.judge import Limits, judge
+    from hoi.objects.physics import convex_decomposition
+    from hoi.physics import GraspSimulator
+    from stages.ingest.synthesis import GraspSynthesizer
+
+    weights = EnergyWeights(params.contact_weight, params.penetration_weight, params.prior_weight)
+    synth = GraspSynthesizer(scene, params.optimisation_steps, weights)
+    limits = Limits(params.max_penetration_cm3, params.max_displacement_cm)
+    requests = _requests(instance, params)
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
     tried: list[Tried] = []
     try:
-        for round_ in range(p.synthesis_rounds + p.rescue_rounds):
-            candidates = synth.candidates(requests, rng)
-            synth.close(candidates)
+        for round_ in range(params.synthesis_rounds + params.rescue_rounds):
+            candidates = synth.close(synth.candidates(requests, rng))
             iterates = synth.optimise(candidates, rng)
-            if spec["pool"] == "unlabelled":
-                iterates = _add_pose_noise(hand, iterates, p.unlabelled_pose_noise_mm, rng)
-            grasp, verdicts = judge(synth, iterates, candidates, voxels, simulator, p.max_penetration_cm3,
-                                    p.max_displacement_cm)
+            if pool == "unlabelled":
+                iterates = _add_pose_noise(scene.hand, iterates, params.unlabelled_pose_noise_mm, rng)
+            grasp, verdicts = judge(scene, iterates, candidates.intent(), voxels, simulator, limits)
             tried += [Tried(int(candidates.action[b]), candidates.part[b], grasp["trans"][b], grasp["rot"][b],
                             grasp["q"][b], float(grasp["energy"][b]), v) for b, v in enumerate(verdicts)]
             accepted = Counter(t.request for t in tried if t.verdict.accepted)
-            requests = still_wanted(requests, accepted, round_ + 1, p)
+            requests = still_wanted(requests, accepted, round_ + 1, params)
             if not requests:
                 break
     finally:
         simulator.close()
-    chosen = _choose(tried, p)
-    chosen += _no_grasps(synth, p.no_grasp_per_instance, rng)
-    return _pack(spec, instance, points, normals, part_index, point_affordance(instance, part_index),
-                 hand, chosen, tried)
+    return tried
 
 
-def still_wanted(requests: list[tuple], accepted: Counter, rounds_done: int, p) -> list[tuple]:
+def still_wanted(requests: list[tuple], accepted: Counter, rounds_done: int, params) -> list[tuple]:
     """The requests the next round retries: those short of their quota during the synthesis rounds,
     after them (the rescue rounds) only those with fewer than RESCUE_QUOTA accepted grasps."""
-    def have(r):
-        return accepted[_request(r[0], r[1])]
+    def have(request):
+        return accepted[_request(request[0], request[1])]
 
-    if rounds_done < p.synthesis_rounds:
-        return [r for r in requests if have(r) < _quota(r[0], p)]
-    return [r for r in requests if have(r) < min(RESCUE_QUOTA, _quota(r[0], p))]
+    if rounds_done < params.synthesis_rounds:
+        return [r for r in requests if have(r) < _quota(r[0], params)]
+    return [r for r in requests if have(r) < min(RESCUE_QUOTA, _quota(r[0], params))]
 
 
 @dataclass(frozen=True)
@@ -135,11 +152,11 @@ def _request(action: int, part) -> tuple[int, str]:
     return int(action), str(part)
 
 
-def _quota(action: int, p) -> int:
-    return p.null_per_instance if action == NULL else p.grasps_per_action
+def _quota(action: int, params) -> int:
+    return params.null_per_instance if action == NULL else params.grasps_per_action
 
 
-def _choose(tried: list[Tried], p) -> list[dict]:
+def _choose(tried: list[Tried], params) -> list[dict]:
     """Per request (action, part): the accepted grasps with the lowest energy, up to the quota."""
     by_request: dict[tuple[int, str], list[Tried]] = {}
     for t in tried:
@@ -147,7 +164,7 @@ def _choose(tried: list[Tried], p) -> list[dict]:
     chosen = []
     for members in by_request.values():
         accepted = sorted((t for t in members if t.verdict.accepted), key=lambda t: t.energy)
-        for t in accepted[:_quota(members[0].action, p)]:
+        for t in accepted[:_quota(members[0].action, params)]:
             v = t.verdict
             chosen.append({"label": t.action, "part": t.part, "trans": t.trans, "rot": t.rot, "q": t.q,
                            "sim_displacement_cm": v.sim_displacement_cm,
@@ -156,25 +173,26 @@ def _choose(tried: list[Tried], p) -> list[dict]:
     return chosen
 
 
-def _no_grasps(synth, count: int, rng) -> list[dict]:
+def _no_grasps(scene, count: int, rng) -> list[dict]:
     """Hands near the object without touching it: palm towards a random surface point, 2–6 cm off."""
     import torch
 
-    from stages.ingest.synthesis import _frame, fingers
+    from stages.ingest.actions import fingers, joints
+    from stages.ingest.placement import FINGER_AXIS, PALM_NORMAL, frame
 
     out, tries = [], 0
     while len(out) < count and tries < 20 * count:
         tries += 1
-        k = int(rng.integers(len(synth.points)))
-        x, n = synth.points[k], synth.normals[k]
+        k = int(rng.integers(len(scene.points)))
+        x, n = scene.points[k], scene.normals[k]
         u = np.cross(n, rng.normal(size=3))
-        rot = _frame(torch.tensor(-n), torch.tensor(u / np.linalg.norm(u), dtype=torch.float32),
-                     synth.pad_normal, synth.finger_axis).float()
-        q = synth.joints(fingers(*rng.uniform(0.0, 0.6, 2)))
+        rot = frame(torch.tensor(-n), torch.tensor(u / np.linalg.norm(u), dtype=torch.float32),
+                    PALM_NORMAL, FINGER_AXIS).float()
+        q = joints(scene.hand, fingers(*rng.uniform(0.0, 0.6, 2)))
         trans = (torch.tensor(x + n * rng.uniform(0.04, 0.09), dtype=torch.float32)
                  - rot @ torch.tensor([0.0, -0.01, 0.04]))
-        poses = synth.hand.forward_kinematics(trans[None], rot[None], q[None])
-        clearance = synth.sdf.signed_distance(synth.hand.surface_points(poses)[0].numpy()).min()
+        poses = scene.hand.forward_kinematics(trans[None], rot[None], q[None])
+        clearance = scene.sdf.signed_distance(scene.hand.surface_points(poses)[0].numpy()).min()
         if NO_GRASP_CLEARANCE_M[0] <= clearance <= NO_GRASP_CLEARANCE_M[1]:
             out.append({"label": NO_GRASP, "part": "", "trans": trans, "rot": rot, "q": q,
                         "sim_displacement_cm": float("nan"), "penetration_volume_cm3": 0.0, "contact": False,

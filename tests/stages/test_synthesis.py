@@ -4,15 +4,20 @@ import pytest
 import torch
 
 from hoi import metrics
+from hoi.grasp.energy import SNAPSHOT_EVERY, EnergyWeights
+from hoi.grasp.judge import Limits, judge
+from hoi.grasp.scene import GraspScene
 from hoi.objects import generate, sample_surface
 from hoi.objects.physics import convex_decomposition
 from hoi.objects.sdf import ObjectSDF
 from hoi.physics import GraspSimulator
 from hoi.shadowhand import ShadowHand
 from schemas.taxonomy import PRESS
-from stages.ingest.synthesis import SNAPSHOT_EVERY, GraspSynthesizer, judge
+from stages.ingest.params import IngestParams
+from stages.ingest.synthesis import GraspSynthesizer
 
 STEPS = 2 * SNAPSHOT_EVERY
+LIMITS = Limits(max_penetration_cm3=2.0, max_displacement_cm=2.0)
 
 
 @pytest.fixture(scope="module")
@@ -23,9 +28,11 @@ def press():
     instance = generate("dispenser", rng)
     points, normals, part_index = sample_surface(instance, 1024, rng)
     sdf = ObjectSDF(instance.mesh)
-    synth = GraspSynthesizer(ShadowHand.load(n_surface_points=1024), points, normals, part_index, sdf, STEPS)
-    candidates = synth.candidates([(PRESS, instance.part_names.index("pump-head"), 6)], rng)
-    synth.close(candidates)
+    scene = GraspScene(ShadowHand.load(n_surface_points=1024), points, normals, part_index, sdf)
+    defaults = IngestParams()
+    synth = GraspSynthesizer(scene, STEPS, EnergyWeights(defaults.contact_weight, defaults.penetration_weight,
+                                                         defaults.prior_weight))
+    candidates = synth.close(synth.candidates([(PRESS, instance.part_names.index("pump-head"), 6)], rng))
     iterates = synth.optimise(candidates, rng)
     voxels = metrics.voxel_centres(instance.mesh.bounds)
     simulator = GraspSimulator(convex_decomposition(instance), instance.mesh.center_mass)
@@ -44,10 +51,10 @@ def test_optimise_returns_an_iterate_every_few_steps_the_last_first(press):
 
 def test_judge_falls_back_to_an_earlier_iterate_where_the_last_fails_the_geometry(press):
     synth, candidates, iterates, voxels, simulator = press
-    before, verdicts_before = judge(synth, iterates, candidates, voxels, simulator, 2.0, 2.0)
+    before, verdicts_before = judge(synth.scene, iterates, candidates.intent(), voxels, simulator, LIMITS)
     assert any(v.accepted for v in verdicts_before)
     away = {**iterates[0], "trans": iterates[0]["trans"] + torch.tensor([1.0, 0.0, 0.0])}  # touches nothing
-    judged, verdicts = judge(synth, [away, *iterates], candidates, voxels, simulator, 2.0, 2.0)
+    judged, verdicts = judge(synth.scene, [away, *iterates], candidates.intent(), voxels, simulator, LIMITS)
     for b, (was, now) in enumerate(zip(verdicts_before, verdicts)):
         if was.accepted:
             assert now.accepted and now.penetration_volume_cm3 == was.penetration_volume_cm3
