@@ -25,6 +25,9 @@ $(STAMP): pyproject.toml | system
 	@test -x $(VENV)/bin/python || $(PYTHON) -m venv $(VENV)
 	$(VENV)/bin/python -m pip install -q --upgrade pip
 	$(VENV)/bin/python -m pip install -q -e '.[test]' --config-settings editable_mode=compat
+	@# pip compiles what it installs, but not an editable checkout: bytecode now, so that a no-op run does not
+	@# compile the engine and the stage declarations where PYTHONDONTWRITEBYTECODE is set (Docker images, CI)
+	$(VENV)/bin/python -m compileall -q pipeline schemas stages hoi bench
 	@touch $@
 
 system: ## the system packages pip cannot bring (libusb; chromium for the sheet test), installed when root

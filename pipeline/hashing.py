@@ -37,12 +37,12 @@ class HashCache:
         except (FileNotFoundError, ValueError):
             self.entries = {}
 
-    def file_hash(self, path: Path, st: os.stat_result | None = None) -> str:
+    def file_hash(self, path: str | Path, st: os.stat_result | None = None) -> str:
         """The file's sha256, from the cache when its stamp is unchanged (`st`: its stat, if at hand).
         Entries are keyed by the absolute path, not the resolved one: resolving costs a system call per
         path component, which dominated a no-op run; a path reached through a symlink is merely hashed
         once more under its own name."""
-        st = st or path.stat()
+        st = st or os.stat(path)
         stamp = [st.st_size, st.st_mtime_ns, st.st_ino]
         key = os.path.abspath(path)
         entry = self.entries.get(key)

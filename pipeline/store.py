@@ -87,10 +87,11 @@ class Store:
             return f"{folder / MANIFEST}: not valid JSON"
         if manifest.get("key") != key:
             return f"{folder / MANIFEST}: key {manifest.get('key')!r} does not match its folder"
+        base = os.path.join(os.path.abspath(folder), "")  # string paths: pathlib's joins cost more than the stats
         for relpath, entry in manifest["files"].items():
-            path = folder / relpath
+            path = base + relpath
             try:
-                st = path.stat()
+                st = os.stat(path)
             except FileNotFoundError:
                 return f"{path}: missing"
             if st.st_size != entry["size"]:
