@@ -1,9 +1,15 @@
 """The tiny DAG built a second time, one stage at a time, gives the bytes of the session's build (which ran
-stages side by side): every stage is bit-reproducible on one machine, and the scheduler changes nothing."""
+stages side by side): every stage is bit-reproducible on one machine, and the scheduler changes nothing.
+
+The training stages (pseudo_label, instructions, point_affordance) are rebuilt in test_resume_training.py,
+killed and resumed with --jobs 1, and compared with the session's build there; this test rebuilds the rest."""
 import hashlib
 import json
 
 from tests.e2e.dag import artifact, graspline
+from tests.e2e.test_resume_training import STAGES as REBUILT_THERE
+
+REBUILT = ("ingest", "render_views", "crowd_scores", "action_affordance", "action_segmentation")
 
 
 def file_hashes(folder):
@@ -13,10 +19,15 @@ def file_hashes(folder):
 
 def test_the_tiny_dag_built_again_one_stage_at_a_time_is_byte_identical(store, tmp_path):
     again = tmp_path / "again"
-    graspline("run", "--jobs", "1", store=again)
-    for stage in sorted(p.name for p in store.iterdir() if (p / "current.json").exists()):
+    graspline("run", *REBUILT, "--jobs", "1", store=again)
+    for stage in REBUILT:
         first, second = artifact(store, stage), artifact(again, stage)
         assert first.name == second.name, f"{stage}: keys differ"
         assert file_hashes(first) == file_hashes(second), f"{stage}: bytes differ"
     side_by_side = [json.loads(line) for line in (store / "pseudo_label" / "log.jsonl").read_text().splitlines()]
     assert any(r.get("alongside") for r in side_by_side if r["event"] == "ran")
+
+
+def test_every_stage_of_the_dag_is_rebuilt_by_one_of_the_two_tests(store):
+    built = {p.name for p in store.iterdir() if (p / "current.json").exists()}
+    assert built == set(REBUILT) | set(REBUILT_THERE)

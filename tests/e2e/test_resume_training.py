@@ -104,7 +104,8 @@ def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(inges
         if not ended:
             kill_group(proc)
     assert not ended, f"the run ended before {moment}'s checkpoint: nothing was interrupted"
-    graspline("run", *STAGES, store=store)
+    # one stage at a time, where the session's build ran them beside the image branch: same bytes
+    graspline("run", *STAGES, "--jobs", "1", store=store)
     want, got = hashes(reference), hashes(store)
     assert sorted(got) == sorted(want)
     assert [f for f in want if want[f] != got[f]] == []
