@@ -19,6 +19,9 @@ def file_hashes(folder):
 
 def test_the_tiny_dag_built_again_one_stage_at_a_time_is_byte_identical(store, tmp_path):
     again = tmp_path / "again"
+    # ingest runs alone in either build (every stage reads it), with all its shard workers; what follows it, one
+    # stage at a time where the session's build ran the branches side by side
+    graspline("run", "ingest", store=again)
     graspline("run", *REBUILT, "--jobs", "1", store=again)
     for stage in REBUILT:
         first, second = artifact(store, stage), artifact(again, stage)
