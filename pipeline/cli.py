@@ -111,7 +111,7 @@ def _engine(args, overrides: dict | None = None):
     if args.mano_model:  # stages read it from the environment, as the shard workers inherit it
         os.environ["GRASPLINE_MANO_MODEL"] = str(Path(args.mano_model).expanduser().resolve())
     extra = {}
-    if args.command in ("run", "sweep", "ablation"):
+    if hasattr(args, "jobs"):  # the commands that build (`building()` gave them the options)
         extra = dict(executor=args.executor, workers=args.workers, ray_address=args.ray_address, jobs=args.jobs)
     overrides = _overrides(args.param) if overrides is None else overrides
     return Engine(load_dag(), store, args.profile, overrides, **extra)
