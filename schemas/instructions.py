@@ -12,7 +12,13 @@ Every sample whose class is known (the labelled pool, accepted pseudo-labels, co
 instructions, of every class: the 8 actions and also Null ("touch a part that affords nothing") and
 No-grasp ("hover near, do not touch"). Unresolved samples get none. `part` is the object part the
 instruction names: the sample's target part when it affords the class, otherwise the first part of
-the object that does (a pseudo-label can disagree with the part the grasp was made for).
+the object that does (a pseudo-label can disagree with the part the grasp was made for), and "" where
+the text names no part ("Wrap your fingers around the mug.").
+
+`phrasing` says which bank a text comes from (stages/instructions/templates.py): "seen" (the bank
+training uses; every sample gets `per_sample` of these), "held_out" (whole phrasings never trained
+on, on val and test samples) and "handwritten" (a hand-written set of other forms, on test samples of
+the 8 actions). Consumers that train must use only "seen" rows of the train split.
 """
 from __future__ import annotations
 
@@ -28,6 +34,7 @@ TOKEN_MASK = "embeddings/token_mask.npy"
 
 EMBEDDING_DIM = 384
 BACKENDS = ("template", "llm")
+PHRASINGS = ("seen", "held_out", "handwritten")
 
 INSTRUCTION_COLUMNS = {
     "instruction_id": "string",  # "<sample_id>/<k>"
@@ -37,6 +44,7 @@ INSTRUCTION_COLUMNS = {
     "text": "string",
     "backend": "string",         # one of BACKENDS: who wrote the text
     "text_row": "int32",         # row in texts.parquet and embeddings/*.npy
+    "phrasing": "string",        # one of PHRASINGS: the bank the text comes from
 }
 TEXT_COLUMNS = {"text": "string", "n_tokens": "int16"}
 

@@ -3,13 +3,22 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 ENCODERS = ("minilm", "hashing")
-MAX_PER_SAMPLE = 8
+MAX_PER_SAMPLE = 5      # the seen phrasings of the smallest class
+MAX_HELD_OUT = 3        # held-out phrasings per class
+MAX_HANDWRITTEN = 6     # hand-written phrasings per action
 
 
 @dataclass(frozen=True)
 class InstructionsParams:
     per_sample: int = 3
-    """Instructions written per classed sample, each from a different phrasing."""
+    """Instructions written per classed sample from the seen bank, each from a different phrasing."""
+    held_out_per_sample: int = 3
+    """Instructions per val/test sample from the held-out bank (evaluation only, never trained on)."""
+    handwritten_per_sample: int = 3
+    """Instructions per test sample of an action from the hand-written set (evaluation only)."""
+    frame_rate: float = 0.5
+    """Training text augmentation: the share of train-split instructions said as a request or a
+    question (templates.FRAMES: "Could you grip the handle of the mug?")."""
     llm_url: str = ""
     """Base URL of an OpenAI-compatible chat-completions server (e.g. http://127.0.0.1:8000/v1); "" = templates only."""
     llm_model: str = ""
@@ -32,6 +41,11 @@ class InstructionsParams:
         if not 1 <= self.per_sample <= MAX_PER_SAMPLE:
             raise ValueError(f"per_sample must be in 1..{MAX_PER_SAMPLE} (the phrasings of the smallest class), "
                              f"got {self.per_sample}")
+        if not 0 <= self.held_out_per_sample <= MAX_HELD_OUT or not 0 <= self.handwritten_per_sample <= MAX_HANDWRITTEN:
+            raise ValueError(f"held_out_per_sample must be in 0..{MAX_HELD_OUT} and handwritten_per_sample in "
+                             f"0..{MAX_HANDWRITTEN}; got {self.held_out_per_sample}, {self.handwritten_per_sample}")
+        if not 0 <= self.frame_rate <= 1:
+            raise ValueError(f"frame_rate must be in [0, 1], got {self.frame_rate}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if bool(self.llm_url) != bool(self.llm_model):

@@ -88,14 +88,34 @@ class Writer:
         self.replies: dict[str, list[str] | str] = {}   # prompt -> valid candidates, or the failure reason
         self.fallbacks = Counter()
         self.not_afforded = 0
+        self.framed = 0
 
     def instructions(self, s: dict, label: int) -> list[dict]:
+        """The sample's seen-bank instructions (train-split ones framed at frame_rate), then on val/test
+        its held-out ones and on test its hand-written ones (templates.PHRASINGS)."""
         rng = self.ctx.rng("sample", s["sample_id"])
         part = self.part(s, label, rng)
-        texts, backends = self.texts(label, s["category"], part, rng)
+        written, backends = self.texts(label, s["category"], part, rng)
+        phrasings = ["seen"] * len(written)
+        if s["split"] == "train":
+            written = self.framed_some(written, self.ctx.rng("frame", s["sample_id"]))
+        for phrasing, n, splits in (("held_out", self.p.held_out_per_sample, ("val", "test")),
+                                    ("handwritten", self.p.handwritten_per_sample, ("test",))):
+            if s["split"] in splits and label in templates.BANKS[phrasing]:
+                more = templates.write(label, s["category"], part, n, self.ctx.rng(phrasing, s["sample_id"]), phrasing)
+                written, backends, phrasings = written + more, backends + ["template"] * n, phrasings + [phrasing] * n
         return [{"instruction_id": f"{s['sample_id']}/{k}", "sample_id": s["sample_id"], "object_id": s["object_id"],
-                 "category": s["category"], "split": s["split"], "label": label, "part": part, "text": text,
-                 "backend": backend} for k, (text, backend) in enumerate(zip(texts, backends))]
+                 "category": s["category"], "split": s["split"], "label": label, "part": w.part, "text": w.text,
+                 "backend": backend, "phrasing": phrasing}
+                for k, (w, backend, phrasing) in enumerate(zip(written, backends, phrasings))]
+
+    def framed_some(self, written: list[templates.Written], rng) -> list[templates.Written]:
+        out = []
+        for w in written:
+            framed = self.p.frame_rate > 0 and rng.random() < self.p.frame_rate
+            out.append(templates.Written(templates.frame(w.text, rng), w.part) if framed else w)
+            self.framed += framed
+        return out
 
     def part(self, s: dict, label: int, rng) -> str:
         """The sample's target part when it affords `label`, else a part of the object that does."""
@@ -110,19 +130,20 @@ class Writer:
             chosen = targets or [parts[0][0]]
         return chosen[int(rng.integers(len(chosen)))]
 
-    def texts(self, label: int, category: str, part: str, rng) -> tuple[list[str], list[str]]:
+    def texts(self, label: int, category: str, part: str, rng) -> tuple[list[templates.Written], list[str]]:
         n = self.p.per_sample
         if self.client is None:
             return templates.write(label, category, part, n, rng), ["template"] * n
         candidates = self.llm_candidates(label, category, part)
-        picked = ([candidates[int(i)] for i in rng.permutation(len(candidates))[:n]]
+        picked = ([templates.Written(candidates[int(i)], part) for i in rng.permutation(len(candidates))[:n]]
                   if isinstance(candidates, list) else [])
         from_llm = len(picked)
         if from_llm < n:
             reason = candidates if isinstance(candidates, str) else "too_few_valid"
             self.fallbacks[reason] += n - from_llm
-            filler = [t for t in templates.write(label, category, part, len(templates.TEMPLATES[label]), rng)
-                      if t not in picked]
+            taken = {w.text for w in picked}
+            filler = [w for w in templates.write(label, category, part, len(templates.TEMPLATES[label]), rng)
+                      if w.text not in taken]
             picked += filler[:n - from_llm]
         return picked, ["llm"] * from_llm + ["template"] * (n - from_llm)
 
@@ -179,6 +200,9 @@ def metrics(rows, texts, mask, samples, classed, writer) -> dict[str, float]:
         mine = [r for r in rows if r["label"] == label]
         m[f"instructions_{AFFORDANCES[label]}"] = len(mine)
         m[f"distinct_texts_{AFFORDANCES[label]}"] = len({r["text"] for r in mine})
+    for phrasing in templates.PHRASINGS:
+        m[f"instructions_{phrasing}"] = sum(r["phrasing"] == phrasing for r in rows)
+    m["instructions_train_framed"] = writer.framed
     m["instructions_llm"] = sum(r["backend"] == "llm" for r in rows)
     m["instructions_template"] = sum(r["backend"] == "template" for r in rows)
     for reason, count in sorted(writer.fallbacks.items()):

@@ -1,15 +1,21 @@
-"""The template bank: per class, phrasings with part-, object- and purpose-aware slots.
+"""The template banks: per class, phrasings with part-, object- and purpose-aware slots.
 
-Slots: {obj} the object's everyday name, {part} the part's, {purpose} "" or " to <why>" (category-
-aware where the table has one, e.g. a mug is supported "to prevent spills"). The phrasings follow the
-paper's examples ("Grip the handle of the mug.", "Twist the bottle to open it.", "Support the mug to
-prevent spills.").
+Slots: {obj} the object's everyday name, {part} the part's, {alias} another word for the part,
+{purpose} "" or " to <why>" (category-aware where the table has one, e.g. a mug is supported "to
+prevent spills"). The phrasings follow the paper's examples ("Grip the handle of the mug.", "Twist the
+bottle to open it.", "Support the mug to prevent spills.").
+
+Three banks (PHRASINGS): "seen" (TEMPLATES, the only one training instructions come from), "held_out"
+(whole phrasings of the same kind kept out of training) and "handwritten" (a hand-written set that
+differs in form: questions, requests, synonyms, no part named).
 """
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 
-from schemas.taxonomy import HANDLE_GRASP, LEVER, LIFT, NO_GRASP, NULL, PRESS, PULL, SUPPORT, TWIST, WRAP_GRASP
+from schemas.instructions import PHRASINGS
+from schemas.taxonomy import ACTIONS, HANDLE_GRASP, LEVER, LIFT, NO_GRASP, NULL, PRESS, PULL, SUPPORT, TWIST, WRAP_GRASP
 
 OBJECT_NAMES: dict[str, str] = {
     "bag": "bag", "bottle": "bottle", "dispenser": "soap dispenser", "earphone": "headset", "faucet": "faucet",
@@ -32,13 +38,10 @@ TEMPLATES: dict[int, tuple[str, ...]] = {
         "Grip the {part} of the {obj}{purpose}.",
         "Hold the {obj} by its {part}{purpose}.",
         "Grab the {obj}'s {part} firmly.",
-        "Take hold of the {part} of the {obj}{purpose}.",
         "Close your fingers around the {part} of the {obj}.",
         "Pick up the {obj} using its {part}.",
         "Grasp the {obj} by the {part}{purpose}.",
         "Hook your fingers through the {part} and hold the {obj}.",
-        "Clutch the {part} of the {obj}{purpose}.",
-        "Seize the {obj} by the {part}.",
     ),
     PRESS: (
         "Press the {part} of the {obj}{purpose}.",
@@ -46,105 +49,220 @@ TEMPLATES: dict[int, tuple[str, ...]] = {
         "Press down on the {part} of the {obj} with your fingertips.",
         "Use your finger to press the {obj}'s {part}.",
         "Push the {part} of the {obj} down{purpose}.",
-        "Tap the {part} of the {obj}{purpose}.",
-        "Apply pressure to the {part} of the {obj}.",
         "Press on the {obj}'s {part} with one finger.",
         "Give the {part} of the {obj} a firm press{purpose}.",
-        "Depress the {obj}'s {part}{purpose}.",
     ),
     LIFT: (
         "Lift the {obj} by its {part}{purpose}.",
-        "Raise the {obj} using the {part}.",
         "Pick the {obj} up by the {part}{purpose}.",
         "Lift the {part} of the {obj}{purpose}.",
-        "Hold the {part} and lift the {obj} off the table.",
         "Raise the {part} of the {obj}{purpose}.",
         "Use the {part} to lift the {obj} up.",
         "Lift up the {obj}'s {part}.",
         "Take the {obj} by the {part} and raise it.",
-        "Hoist the {obj} by its {part}{purpose}.",
     ),
     WRAP_GRASP: (
         "Wrap your hand around the {part} of the {obj}{purpose}.",
         "Wrap your fingers around the {obj}{purpose}.",
         "Grasp the {obj} around its {part}{purpose}.",
         "Hold the {obj} with your whole hand around the {part}.",
-        "Enclose the {part} of the {obj} in your palm.",
         "Wrap-grasp the {obj}{purpose}.",
-        "Cup the {obj}'s {part} in your hand and hold it.",
         "Hold the {obj} firmly around the {part}{purpose}.",
         "Clasp the {part} of the {obj} with your palm and fingers.",
-        "Encircle the {obj}'s {part} with your fingers.",
     ),
     TWIST: (
         "Twist the {part} of the {obj}{purpose}.",
         "Turn the {obj}'s {part}{purpose}.",
         "Twist the {part} to open the {obj}.",
-        "Rotate the {part} of the {obj} with your fingers.",
         "Unscrew the {part} of the {obj}.",
-        "Screw the {part} of the {obj} tight.",
         "Grip the {obj}'s {part} and turn it{purpose}.",
         "Give the {part} of the {obj} a twist{purpose}.",
-        "Turn the {part} on the {obj} counter-clockwise.",
         "Twist off the {obj}'s {part}.",
     ),
     SUPPORT: (
         "Support the {obj} from below{purpose}.",
         "Support the {obj} by its {part}{purpose}.",
-        "Hold the {obj} up from underneath at the {part}.",
         "Rest the {obj}'s {part} on your palm{purpose}.",
         "Place your palm under the {part} of the {obj}.",
         "Carry the {obj} on your open hand under the {part}.",
-        "Brace the {part} of the {obj} from below{purpose}.",
         "Balance the {obj} on your palm, holding the {part}.",
         "Steady the {obj} by supporting its {part}.",
-        "Keep the {obj} level with your hand under its {part}.",
     ),
     PULL: (
         "Pull the {part} of the {obj}{purpose}.",
         "Pull the {obj} towards you by the {part}.",
-        "Tug on the {obj}'s {part}.",
         "Draw the {part} of the {obj} towards you{purpose}.",
-        "Hook your fingers on the {part} and pull the {obj}.",
         "Pull up on the {part} of the {obj}{purpose}.",
         "Give the {obj}'s {part} a pull.",
         "Yank the {part} of the {obj} gently.",
         "Pull the {obj} by its {part}{purpose}.",
-        "Drag the {obj} by the {part}.",
     ),
     LEVER: (
         "Lever the {part} of the {obj}{purpose}.",
         "Flip the {obj}'s {part} up{purpose}.",
-        "Pivot the {part} of the {obj}{purpose}.",
         "Tilt the {obj}'s {part}{purpose}.",
-        "Use the {part} of the {obj} as a lever.",
         "Move the {obj}'s {part} up and down{purpose}.",
         "Work the {part} of the {obj}{purpose}.",
         "Operate the {obj} with its {part}.",
-        "Rock the {part} of the {obj} back and forth.",
         "Swing the {part} of the {obj} on its pivot{purpose}.",
     ),
     NULL: (
         "Touch the {part} of the {obj}.",
         "Rest your fingers on the {obj}'s {part}.",
-        "Lay your hand on the {part} of the {obj} without gripping it.",
         "Put your fingers against the {part} of the {obj}.",
         "Place your hand on the {obj}'s {part}.",
-        "Make contact with the {part} of the {obj} only.",
         "Brush the {part} of the {obj} with your fingers.",
-        "Touch the {obj} at its {part}, nothing more.",
     ),
     NO_GRASP: (
         "Hold your hand near the {obj} without touching it.",
         "Hover your hand next to the {obj}.",
-        "Keep your hand close to the {obj} but do not touch it.",
         "Reach towards the {obj} and stop just short of it.",
         "Bring your hand beside the {obj} without making contact.",
         "Position your open hand near the {obj}.",
+    ),
+}
+
+# Whole phrasings no training instruction uses (3 per class, fixed before any result was seen): the
+# val and test splits are evaluated on them as well as on the bank's.
+HELD_OUT: dict[int, tuple[str, ...]] = {
+    HANDLE_GRASP: (
+        "Take hold of the {part} of the {obj}{purpose}.",
+        "Clutch the {part} of the {obj}{purpose}.",
+        "Seize the {obj} by the {part}.",
+    ),
+    PRESS: (
+        "Tap the {part} of the {obj}{purpose}.",
+        "Apply pressure to the {part} of the {obj}.",
+        "Depress the {obj}'s {part}{purpose}.",
+    ),
+    LIFT: (
+        "Raise the {obj} using the {part}.",
+        "Hold the {part} and lift the {obj} off the table.",
+        "Hoist the {obj} by its {part}{purpose}.",
+    ),
+    WRAP_GRASP: (
+        "Enclose the {part} of the {obj} in your palm.",
+        "Cup the {obj}'s {part} in your hand and hold it.",
+        "Encircle the {obj}'s {part} with your fingers.",
+    ),
+    TWIST: (
+        "Rotate the {part} of the {obj} with your fingers.",
+        "Screw the {part} of the {obj} tight.",
+        "Turn the {part} on the {obj} counter-clockwise.",
+    ),
+    SUPPORT: (
+        "Hold the {obj} up from underneath at the {part}.",
+        "Brace the {part} of the {obj} from below{purpose}.",
+        "Keep the {obj} level with your hand under its {part}.",
+    ),
+    PULL: (
+        "Tug on the {obj}'s {part}.",
+        "Hook your fingers on the {part} and pull the {obj}.",
+        "Drag the {obj} by the {part}.",
+    ),
+    LEVER: (
+        "Pivot the {part} of the {obj}{purpose}.",
+        "Use the {part} of the {obj} as a lever.",
+        "Rock the {part} of the {obj} back and forth.",
+    ),
+    NULL: (
+        "Lay your hand on the {part} of the {obj} without gripping it.",
+        "Make contact with the {part} of the {obj} only.",
+        "Touch the {obj} at its {part}, nothing more.",
+    ),
+    NO_GRASP: (
+        "Keep your hand close to the {obj} but do not touch it.",
         "Approach the {obj} without grasping it.",
         "Hold your hand a few centimetres away from the {obj}.",
     ),
 }
+
+# A second held-out set, written by hand to differ in form, not just in wording: questions, requests,
+# indirect phrasings, the part named by a synonym ({alias}) or not at all. Evaluated on the test split
+# only and never used to choose anything. A phrasing without {part} or {alias} names no part: its
+# ground truth is every part of the object that affords the action.
+HANDWRITTEN: dict[int, tuple[str, ...]] = {
+    HANDLE_GRASP: (
+        "Could you pick up the {obj} by its {alias}?",
+        "I need to carry the {obj}, so grab it where the {alias} is.",
+        "Pick it up the way you'd carry it.",
+        "Would you mind holding the {obj} by the {part}?",
+        "The {obj} should be held by its {alias}, please.",
+        "Can you get a grip on the {obj}'s {alias}{purpose}?",
+    ),
+    PRESS: (
+        "Could you press down on the {alias} of the {obj}?",
+        "Push the {alias}, please.",
+        "I'd like you to give the {obj}'s {part} a push with a fingertip.",
+        "Can you press it where it's meant to be pressed?",
+        "What I need is a press on the {obj}'s {alias}{purpose}.",
+        "Use one finger on the {alias} of the {obj}, pressing down.",
+    ),
+    LIFT: (
+        "Could you raise the {obj} by its {alias}?",
+        "Can you lift the {obj} up using the {part}, please?",
+        "Lift it off the table, holding the {alias}.",
+        "I want the {obj} up in the air; take it by the {alias}.",
+        "Would you pick the {obj} up from its {alias}{purpose}?",
+        "Lift it up off the counter.",
+    ),
+    WRAP_GRASP: (
+        "Could you wrap your hand around the {obj}?",
+        "Hold the {alias} of the {obj} in your fist.",
+        "Can you get your whole hand around the {obj}'s {alias}?",
+        "I'd like a full-hand grip around the {part}{purpose}.",
+        "Close your whole hand around it.",
+        "Would you hold the {obj} tightly around the {alias}?",
+    ),
+    TWIST: (
+        "Could you twist the {alias} of the {obj}?",
+        "Can you open the {obj} by turning its {alias}?",
+        "Unscrew it, please.",
+        "The {obj}'s {alias} needs a turn{purpose}.",
+        "Would you rotate the {part} a little?",
+        "Give the {alias} a quarter turn.",
+    ),
+    SUPPORT: (
+        "Could you hold the {obj} from underneath?",
+        "Keep the {obj} up with your palm under its {alias}.",
+        "Can you carry it on a flat hand?",
+        "Put your hand beneath the {obj}'s {alias}{purpose}.",
+        "Would you support the {alias} of the {obj} from below?",
+        "Let the {obj} rest on your open palm.",
+    ),
+    PULL: (
+        "Could you pull the {obj}'s {alias}?",
+        "Can you tug the {alias} towards you?",
+        "Pull it towards yourself by the {part}.",
+        "I need the {obj} closer, so pull on its {alias}.",
+        "Would you draw the {alias} of the {obj} back{purpose}?",
+        "Give it a good pull.",
+    ),
+    LEVER: (
+        "Could you flip up the {alias} of the {obj}?",
+        "Can you tilt the {obj}'s {alias}{purpose}?",
+        "Work it like a lever, please.",
+        "Would you lever the {part} open?",
+        "I need the {obj}'s {alias} pivoted.",
+        "Push the {alias} of the {obj} up and let it swing back.",
+    ),
+}
+# Another everyday word for a part, for the hand-written set: (category, part) -> word.
+PART_ALIASES: dict[tuple[str, str], str] = {
+    ("bag", "body"): "bottom", ("bag", "strap"): "handles", ("bottle", "body"): "middle", ("bottle", "cap"): "top",
+    ("dispenser", "body"): "bottle", ("dispenser", "collar"): "neck", ("dispenser", "pump-head"): "pump",
+    ("earphone", "ear-cup"): "ear pad", ("earphone", "headband"): "band", ("faucet", "knob"): "dial",
+    ("faucet", "lever"): "handle", ("handle-bottle", "body"): "base", ("handle-bottle", "cap"): "top",
+    ("handle-bottle", "handle"): "grip", ("jar", "body"): "sides", ("jar", "lid"): "top",
+    ("keyboard", "keys"): "buttons", ("keyboard", "slab"): "base", ("knife", "handle"): "grip",
+    ("laptop", "base"): "bottom half", ("laptop", "keys"): "keyboard", ("laptop", "lid"): "screen",
+    ("mug", "body"): "cup", ("mug", "bottom"): "base", ("mug", "handle"): "loop", ("pot", "bottom"): "base",
+    ("pot", "handle"): "grips", ("pot", "lid-knob"): "knob on the lid", ("scissors", "finger-loop"): "rings",
+}
+# Training-only text augmentation: a bank phrasing said as a request or a question (instructions'
+# frame_rate). The evaluated phrasings are never framed.
+FRAMES: tuple[str, ...] = ("Please {}.", "Could you {}?", "Can you {}?", "I need you to {}.", "Go ahead and {}.",
+                           "Now {}.")
 
 GENERIC_PURPOSES: dict[int, tuple[str, ...]] = {
     HANDLE_GRASP: ("to pick it up",), PRESS: ("to operate it",), LIFT: ("to move it",),
@@ -195,7 +313,10 @@ ACTION_WORDS: dict[int, tuple[str, ...]] = {
     NULL: ("touch", "rest", "place", "lay", "contact", "brush", "put", "against"),
     NO_GRASP: ("near", "hover", "without touching", "close to", "approach", "beside", "away from", "short of"),
 }
-assert set(TEMPLATES) == set(ACTION_WORDS) == set(GENERIC_PURPOSES)
+assert set(TEMPLATES) == set(HELD_OUT) == set(ACTION_WORDS) == set(GENERIC_PURPOSES)
+assert set(HANDWRITTEN) == set(ACTIONS)
+BANKS: dict[str, dict[int, tuple[str, ...]]] = {"seen": TEMPLATES, "held_out": HELD_OUT, "handwritten": HANDWRITTEN}
+assert tuple(BANKS) == PHRASINGS
 
 
 def object_name(category: str) -> str:
@@ -211,23 +332,41 @@ def purposes(category: str, label: int, part: str) -> tuple[str, ...]:
 
 
 def fill(template: str, category: str, part: str, purpose: str) -> str:
-    text = template.format(obj=object_name(category), part=part_name(part), purpose=f" {purpose}" if purpose else "")
+    text = template.format(obj=object_name(category), part=part_name(part), purpose=f" {purpose}" if purpose else "",
+                           alias=PART_ALIASES.get((category, part), part_name(part)))
     text = re.sub(r"s's\b", "s'", text)   # the scissors' finger loops
     return text[0].upper() + text[1:]
 
 
-def write(label: int, category: str, part: str, n: int, rng) -> list[str]:
-    """`n` instructions from `n` different phrasings; a phrasing with a purpose slot gets one half the time."""
-    bank = TEMPLATES[label]
+def names_part(template: str) -> bool:
+    return "{part}" in template or "{alias}" in template
+
+
+@dataclass(frozen=True)
+class Written:
+    text: str
+    part: str        # the part the text names ("" where it names none)
+
+
+def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "seen") -> list[Written]:
+    """`n` instructions from `n` different phrasings of one bank (PHRASINGS); a phrasing with a purpose
+    slot gets one half the time."""
+    bank = BANKS[phrasing][label]
     if n > len(bank):
-        raise ValueError(f"{n} instructions asked for class {label}, which has {len(bank)} phrasings")
+        raise ValueError(f"{n} {phrasing} instructions asked for class {label}, which has {len(bank)} phrasings")
     whys = purposes(category, label, part)
-    texts = []
+    written = []
     for t in rng.choice(len(bank), n, replace=False):
         template = bank[int(t)]
         why = whys[int(rng.integers(len(whys)))] if whys and "{purpose}" in template and rng.random() < 0.5 else ""
-        texts.append(fill(template, category, part, why))
-    return texts
+        written.append(Written(fill(template, category, part, why), part if names_part(template) else ""))
+    return written
+
+
+def frame(text: str, rng) -> str:
+    """The instruction as one of FRAMES: "Grip the handle." -> "Could you grip the handle?"."""
+    core = text.rstrip(".!?")
+    return FRAMES[int(rng.integers(len(FRAMES)))].format(core[0].lower() + core[1:])
 
 
 def names_object(text: str, category: str) -> bool:

@@ -23,20 +23,48 @@ from stages.instructions.run import Writer, run
 from tests.stages.test_llm_client import ChatServer
 
 
-def test_every_action_has_at_least_eight_distinct_phrasings():
-    for label in ACTIONS:
-        assert len(set(templates.TEMPLATES[label])) >= 8, AFFORDANCES[label]
+def test_every_action_has_seven_seen_and_three_held_out_phrasings_and_the_banks_share_none():
+    for label in templates.TEMPLATES:
+        seen, held_out = set(templates.TEMPLATES[label]), set(templates.HELD_OUT[label])
+        assert len(held_out) == 3 and not seen & held_out, AFFORDANCES[label]
+        assert len(seen) >= (7 if label in ACTIONS else 5), AFFORDANCES[label]
+        if label in ACTIONS:
+            assert len(set(templates.HANDWRITTEN[label])) == 6 and not set(templates.HANDWRITTEN[label]) & seen
 
 
-def test_every_template_names_the_object_and_an_action_of_its_class_for_every_part():
+def test_every_bank_template_names_the_object_and_an_action_of_its_class_for_every_part():
     for category, parts in PART_AFFORDANCES.items():
         for part, affordances in parts.items():
             for label in affordances or (NULL,):
-                for template in templates.TEMPLATES[label]:
+                for template in templates.TEMPLATES[label] + templates.HELD_OUT[label]:
                     for why in ("",) + templates.purposes(category, label, part):
                         text = templates.fill(template, category, part, why)
                         assert llm.check(text, label, category) == "", (text, AFFORDANCES[label])
                         assert "{" not in text and text[0].isupper() and text.endswith(".")
+
+
+def test_hand_written_phrasings_fill_for_every_part_and_some_name_no_part():
+    for category, parts in PART_AFFORDANCES.items():
+        for part, affordances in parts.items():
+            for label in affordances:
+                for template in templates.HANDWRITTEN[label]:
+                    for why in ("",) + templates.purposes(category, label, part):
+                        text = templates.fill(template, category, part, why)
+                        assert "{" not in text and text[0].isupper() and text[-1] in ".?", text
+    for label in ACTIONS:
+        bank = templates.HANDWRITTEN[label]
+        assert any(not templates.names_part(t) for t in bank), AFFORDANCES[label]
+        assert any(t.endswith("?") for t in bank) and any("{alias}" in t for t in bank), AFFORDANCES[label]
+    assert templates.fill("Lift it, holding the {alias}.", "pot", "lid-knob", "") == \
+        "Lift it, holding the knob on the lid."
+    written = templates.write(WRAP_GRASP, "mug", "body", 6, np.random.default_rng(0), "handwritten")
+    assert {w.part for w in written} == {"body", ""}     # "Close your whole hand around it." names no part
+
+
+def test_a_frame_turns_an_instruction_into_a_request_or_a_question():
+    framed = {templates.frame("Grip the handle of the mug.", np.random.default_rng(k)) for k in range(40)}
+    assert "Could you grip the handle of the mug?" in framed and "Please grip the handle of the mug." in framed
+    assert len(framed) == len(templates.FRAMES)
 
 
 def test_a_purpose_never_points_at_another_part():
@@ -48,8 +76,10 @@ def test_a_purpose_never_points_at_another_part():
 def test_templates_are_deterministic_for_a_seed_and_distinct_within_a_sample():
     a = templates.write(TWIST, "bottle", "cap", 5, np.random.default_rng(3))
     b = templates.write(TWIST, "bottle", "cap", 5, np.random.default_rng(3))
-    assert a == b and len(set(a)) == 5
-    assert any("cap" in t and "bottle" in t for t in a)
+    assert a == b and len({w.text for w in a}) == 5 and {w.part for w in a} == {"cap"}
+    assert any("cap" in w.text and "bottle" in w.text for w in a)
+    assert not {w.text for w in a} & {w.text for w in templates.write(TWIST, "bottle", "cap", 3,
+                                                                      np.random.default_rng(3), "held_out")}
     assert templates.fill("Grab the {obj}'s {part} firmly.", "scissors", "finger-loop", "") == \
         "Grab the scissors' finger loops firmly."
 
@@ -82,10 +112,10 @@ def test_llm_replies_are_checked_and_failures_fall_back_to_templates(tmp_path, m
     try:
         w = Writer(fake_ctx(tmp_path, llm_url=server.url, llm_model="qwen", per_sample=3, llm_retries=0), MUG_PARTS)
         first, backends = w.texts(HANDLE_GRASP, "mug", "handle", np.random.default_rng(0))
-        assert sorted(first) == sorted(good) and backends == ["llm"] * 3
+        assert sorted(w.text for w in first) == sorted(good) and backends == ["llm"] * 3
         assert w.fallbacks == {"wrong_action": 1, "no_object": 1}
         texts, backends = w.texts(WRAP_GRASP, "mug", "body", np.random.default_rng(0))   # prose reply
-        assert backends == ["template"] * 3 and len(set(texts)) == 3 and w.fallbacks["malformed"] == 3
+        assert backends == ["template"] * 3 and len({w.text for w in texts}) == 3 and w.fallbacks["malformed"] == 3
         texts, backends = w.texts(7, "mug", "bottom", np.random.default_rng(0))           # HTTP 500
         assert backends == ["template"] * 3 and w.fallbacks["http"] == 3
         again = Writer(fake_ctx(tmp_path, llm_url=server.url, llm_model="qwen", per_sample=3), MUG_PARTS)
@@ -155,9 +185,14 @@ def test_stage_writes_instructions_for_classed_samples_only_with_their_embedding
     out, ctx = run_stage(tmp_path, fake_upstream(tmp_path), per_sample=3)
     rows = layout.read_instructions(out)
     classed = ("mug-l000-000", "mug-l000-001", "bottle-u000-000")
-    assert [r["instruction_id"] for r in rows] == [f"{s}/{k}" for s in classed for k in range(3)]
+    # a test sample gets 3 held-out and 3 hand-written instructions besides its 3 seen ones
+    per_sample = {"mug-l000-000": 3, "mug-l000-001": 3, "bottle-u000-000": 9}
+    assert [r["instruction_id"] for r in rows] == [f"{s}/{k}" for s in classed for k in range(per_sample[s])]
     assert {r["sample_id"]: r["label"] for r in rows}["bottle-u000-000"] == TWIST       # the pseudo-label
-    assert {r["part"] for r in rows if r["sample_id"] == "bottle-u000-000"} == {"cap"}
+    bottle = [r for r in rows if r["sample_id"] == "bottle-u000-000"]
+    assert [r["phrasing"] for r in bottle] == ["seen"] * 3 + ["held_out"] * 3 + ["handwritten"] * 3
+    assert {r["part"] for r in bottle} <= {"cap", ""} and {r["part"] for r in bottle[:6]} == {"cap"}
+    assert {r["phrasing"] for r in rows if r["split"] == "train"} == {"seen"}
     assert all(r["backend"] == "template" for r in rows)
     sentence, tokens, mask = layout.read_embeddings(out)
     texts = pq.read_table(out / layout.TEXTS_TABLE)["text"].to_pylist()
@@ -165,7 +200,20 @@ def test_stage_writes_instructions_for_classed_samples_only_with_their_embedding
     assert all(texts[r["text_row"]] == r["text"] for r in rows)
     assert tokens.shape[1:] == (InstructionsParams().max_tokens, layout.EMBEDDING_DIM) and tokens.dtype == np.float16
     assert ctx.metrics["samples_with_class"] == 3 and ctx.metrics["samples_without_class"] == 1
-    assert ctx.metrics["instructions"] == 9
+    assert ctx.metrics["instructions"] == 15 and ctx.metrics["instructions_handwritten"] == 3
+
+
+def test_frames_touch_only_training_instructions(tmp_path):
+    up = fake_upstream(tmp_path / "up")
+    plain, _ = run_stage(tmp_path / "plain", up, frame_rate=0.0)
+    framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0)
+    before, after = layout.read_instructions(plain), layout.read_instructions(framed)
+    train = [(a["text"], b["text"]) for a, b in zip(before, after) if a["split"] == "train"]
+    assert all(b.lower().rstrip("?.").endswith(a.lower().rstrip(".")) and a != b for a, b in train)
+    assert ctx.metrics["instructions_train_framed"] == len(train) == 6
+    keep = ("instruction_id", "text", "part", "phrasing")   # text_row follows the sorted texts
+    assert [[a[k] for k in keep] for a in before if a["split"] != "train"] == \
+        [[b[k] for k in keep] for b in after if b["split"] != "train"]
 
 
 def test_stage_is_deterministic(tmp_path):
