@@ -6,10 +6,18 @@
                                         row = row in maps.npy
     maps/maps.npy                       (n_maps, P) float32 per-point affordance probability, points in the
                                         order of ingest's objects/points.npy row `object_row`
-    evaluation/items.parquet            per evaluated (sample, instruction) of the test split: aIoU, AUC,
-                                        SIM, MAE (EVAL_COLUMNS)
+    evaluation/items.parquet            per (test set, sample, instruction) of the test split: aIoU, AUC,
+                                        SIM, MAE (EVAL_COLUMNS); the test sets are the seen phrasings, the
+                                        held-out ones ("unseen_phrasing"), the hand-written ones, and the
+                                        seen ones with each object in a random yaw / random rotation
     previews/<category>-<k>.png         heat maps of a few test objects per category with their instruction
-    metrics.json                        overall / per category / per action on unseen instances, robustness
+    metrics.json                        overall / per category / per action on unseen instances, per test
+                                        set (test_*, test_unseen_phrasing_*, test_handwritten_*, test_yaw_*,
+                                        test_so3_*; val_* alike), robustness
+
+Pose: the network expects an object upright with +z up (the synthetic world's and the importers'
+canonical frame); it is trained with random turns about +z (`rotation`), so its heading is free.
+Coordinates are normalised per object (bounding-box centre at 0, largest half-extent 1).
 
 Ground truth of a (sample, instruction) is binary per point: 1 where the point's part affords the
 instructed action (ingest's part_index and part_affordances_json), as AffordPose's per-vertex labels.
@@ -33,9 +41,11 @@ MAP_COLUMNS = {
     "split": "string", "label": "int16",
     "object_row": "int32",   # row of the object in ingest's objects/*.npy
     "text_row": "int32",     # row of the instruction in the instructions artifact's embeddings
+    "phrasing": "string",    # the instruction's bank (schemas.instructions.PHRASINGS)
 }
 EVAL_COLUMNS = {
     "instruction_id": "string", "category": "string", "label": "int16",
+    "test_set": "string",    # stages/point_affordance/evaluation.py TEST_SETS: seen, unseen_phrasing, ...
     "aiou": "float32", "auc": "float32", "sim": "float32", "mae": "float32",   # NaN where undefined
 }
 

@@ -77,6 +77,48 @@ def normalise(points: np.ndarray) -> np.ndarray:
     return ((points - (lo + hi) / 2) / np.maximum(half, 1e-9)).astype(np.float32)
 
 
+def random_rotations(n: int, kind: str, gen):
+    """(n, 3, 3) float32 rotations: "yaw" uniform about the vertical axis (+z, the objects' up), "so3"
+    uniform over all rotations (a normalised Gaussian quaternion), "none" the identity."""
+    import torch
+
+    if kind == "none":
+        return torch.eye(3).expand(n, 3, 3).clone()
+    if kind == "yaw":
+        angle = torch.rand(n, generator=gen) * 2 * torch.pi
+        c, s, zero, one = torch.cos(angle), torch.sin(angle), torch.zeros(n), torch.ones(n)
+        return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], 1).reshape(n, 3, 3)
+    if kind == "so3":
+        quaternion = torch.randn(n, 4, generator=gen)
+        w, x, y, z = (quaternion / quaternion.norm(dim=1, keepdim=True)).unbind(1)
+        return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(n, 3, 3)
+    raise ValueError(f"rotation must be one of none, yaw, so3, got {kind!r}")
+
+
+def rotate(xyz, normals, rotations):
+    """Clouds (n, P, 3) and normals turned by rotations (n, 3, 3) (torch), then re-normalised to their
+    own bounding box as a cloud given in that pose would be."""
+    xyz, normals = xyz @ rotations.transpose(1, 2), normals @ rotations.transpose(1, 2)
+    lo, hi = xyz.min(1, keepdim=True).values, xyz.max(1, keepdim=True).values
+    half = (hi - lo).max(-1, keepdim=True).values / 2
+    return (xyz - (lo + hi) / 2) / half.clamp_min(1e-9), normals
+
+
+def rotated(objects: Objects, rows: list[dict], rotations) -> tuple[Objects, list[dict]]:
+    """One object per row: the row's object turned by its rotation (n, 3, 3), rows pointing at them.
+    Patches carry over: a rotation and the re-normalisation's uniform scale keep every distance order."""
+    import torch
+
+    o = np.array([r["object_row"] for r in rows])
+    xyz, normals = rotate(torch.from_numpy(objects.xyz[o]), torch.from_numpy(objects.normals[o]), rotations)
+    turned = Objects([objects.ids[i] for i in o], [objects.category[i] for i in o], [objects.split[i] for i in o],
+                     xyz.numpy(), normals.numpy(), objects.centres[o], objects.groups[o], objects.nearest[o],
+                     objects.weights[o], objects.affords[o])
+    return turned, [{**r, "object_row": i} for i, r in enumerate(rows)]
+
+
 def patches(cloud: np.ndarray, M: int, K: int):
     """FPS centres (M,), their K nearest points (M, K), each point's 3 nearest centres (P, 3) and weights."""
     import fpsample

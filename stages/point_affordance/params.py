@@ -2,6 +2,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+ROTATIONS = ("none", "yaw", "so3")
+
 
 @dataclass(frozen=True)
 class PointAffordanceParams:
@@ -41,6 +43,12 @@ class PointAffordanceParams:
     """Training augmentation: per-axis scale drawn from 1 ± this."""
     point_jitter: float = 0.001
     """Training augmentation: Gaussian noise on the normalised coordinates."""
+    rotation: str = "yaw"
+    """Training augmentation: a random rotation per object, "none", "yaw" (about the vertical axis) or
+    "so3" (any), of points and normals together."""
+    token_dropout: float = 0.0
+    """Training augmentation: the probability that an instruction token is dropped (from the tokens the
+    patches attend to and from the pooled sentence embedding alike)."""
     checkpoint_every: int = 250
     """Steps between training checkpoints (weights, optimiser, RNG): a killed run resumes from the last."""
     eval_batch_size: int = 32
@@ -60,6 +68,10 @@ class PointAffordanceParams:
                      "train_points", "checkpoint_every", "eval_batch_size"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if self.rotation not in ROTATIONS:
+            raise ValueError(f"rotation must be one of {', '.join(ROTATIONS)}, got {self.rotation!r}")
+        if not 0 <= self.token_dropout < 1:
+            raise ValueError(f"token_dropout must be in [0, 1), got {self.token_dropout}")
         if not 0 <= self.focal_alpha <= 1 or self.focal_gamma < 0 or self.dice_weight < 0:
             raise ValueError(f"need 0 ≤ focal_alpha ≤ 1, focal_gamma ≥ 0, dice_weight ≥ 0; got "
                              f"{self.focal_alpha}, {self.focal_gamma}, {self.dice_weight}")

@@ -7,7 +7,7 @@ import time
 import numpy as np
 import torch
 
-from stages.point_affordance.data import batch
+from stages.point_affordance.data import batch, random_rotations, rotate
 from stages.point_affordance.model import PointAffordanceNet, affordance_loss
 
 
@@ -24,13 +24,30 @@ def learning_rate(p, step: int) -> float:
 
 
 def augment(objects, o: list[int], p, gen):
-    """Per-axis scale 1 ± scale_jitter and point noise on the normalised clouds; normals follow the scale."""
+    """Per-axis scale 1 ± scale_jitter and point noise on the normalised clouds (normals follow the
+    scale), then a random rotation of the kind p.rotation, points and normals alike."""
     xyz = torch.from_numpy(objects.xyz[o])
     normals = torch.from_numpy(objects.normals[o])
     scale = 1 + (torch.rand(len(o), 1, 3, generator=gen) * 2 - 1) * p.scale_jitter
     xyz = xyz * scale + torch.randn(xyz.shape, generator=gen) * p.point_jitter
     normals = normals / scale
-    return xyz, normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    normals = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    if p.rotation == "none":
+        return xyz, normals
+    return rotate(xyz, normals, random_rotations(len(o), p.rotation, gen))
+
+
+def drop_tokens(inputs: dict, rate: float, gen) -> dict:
+    """Training text augmentation: each token of an instruction dropped with probability `rate` (a row
+    keeps its first token if it would lose all), and the sentence embedding pooled again from the kept
+    tokens as MiniLM pools it (their mean, L2-normalised), so a dropped word is gone from both."""
+    if rate <= 0:
+        return inputs
+    mask = inputs["token_mask"]                                             # (B, T) True where a token is
+    kept = mask & (torch.rand(mask.shape, generator=gen) >= rate)
+    kept[:, 0] |= ~kept.any(1)
+    pooled = (inputs["tokens"] * kept[..., None]).sum(1) / kept.sum(1, keepdim=True)   # (B, 384)
+    return {**inputs, "token_mask": kept, "sentence": pooled / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9)}
 
 
 def draw(by_object: dict[int, list[int]], p, gen) -> tuple[list[int], list[int]]:
@@ -77,6 +94,7 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
         xyz, normals = augment(objects, o, p, gen)
         inputs = batch(objects, embeddings, [rows[i] for i in idx], xyz=xyz, repeats=p.per_object)
         inputs["normals"] = normals
+        inputs = drop_tokens(inputs, p.token_dropout, gen)
         P = xyz.shape[1]
         query = torch.rand(len(idx), P, generator=gen).argsort(1)[:, :min(p.train_points, P)]  # (B, S)
         truth = torch.gather(torch.from_numpy(gt[idx]), 1, query)

@@ -18,9 +18,14 @@ def test_every_classed_sample_has_its_instructions_and_every_text_an_embedding(s
     samples = pq.read_table(artifact(store, "ingest") / ingest_layout.SAMPLES_TABLE).to_pylist()
     labels = read_labels(artifact(store, "pseudo_label"))
     classed = {s["sample_id"] for s in samples if labels[s["sample_id"]][0] >= 0}
-    per_sample = json.loads((a / "manifest.json").read_text())["params"]["per_sample"]
+    params = json.loads((a / "manifest.json").read_text())["params"]
+    split = {s["sample_id"]: s["split"] for s in samples}
     assert {r["sample_id"] for r in rows} == classed
-    assert len(rows) == per_sample * len(classed)
+    assert sum(r["phrasing"] == "seen" for r in rows) == params["per_sample"] * len(classed)
+    assert sum(r["phrasing"] == "held_out" for r in rows) == \
+        params["held_out_per_sample"] * sum(split[s] in ("val", "test") for s in classed)
+    assert {split[r["sample_id"]] for r in rows if r["phrasing"] == "handwritten"} <= {"test"}
+    assert {r["phrasing"] for r in rows if split[r["sample_id"]] == "train"} == {"seen"}
     assert all(r["label"] == labels[r["sample_id"]][0] for r in rows)
     sentence, tokens, mask = layout.read_embeddings(a)
     texts = pq.read_table(a / layout.TEXTS_TABLE)["text"].to_pylist()
@@ -43,6 +48,12 @@ def test_point_affordance_maps_every_action_instruction_and_reports_its_metrics(
     assert timings["train_steps_run"] > 0 and timings["inference_ms_per_map"] > 0
     assert (a / pa_layout.WEIGHTS).stat().st_size > 0
     items = pq.read_table(a / pa_layout.EVAL_TABLE).to_pylist()
-    assert metrics["test_items"] == len(items) == sum(r["split"] == "test" for r in rows)
+    seen_test = sum(r["split"] == "test" and r["phrasing"] == "seen" for r in rows)
+    assert metrics["test_items"] == seen_test == sum(i["test_set"] == "seen" for i in items)
+    for test_set, phrasing in (("unseen_phrasing", "held_out"), ("handwritten", "handwritten")):
+        assert sum(i["test_set"] == test_set for i in items) == \
+            sum(r["split"] == "test" and r["phrasing"] == phrasing for r in rows)
+    if seen_test:
+        assert metrics["test_yaw_items"] == metrics["test_so3_items"] == seen_test
     if items:
         assert 0 <= metrics["test_mae"] <= 1 and list((a / pa_layout.PREVIEWS).glob("*.png"))

@@ -3,11 +3,13 @@ shapes and shared geometry, a toy task it must learn from the text alone, resuma
 ground truth taken from the parts' affordances."""
 
 import numpy as np
+import pyarrow.parquet as pq
 import pytest
 import torch
 
 from pipeline.context import Context
 from pipeline.progress import Logger
+from schemas import point_affordance as layout
 from schemas.taxonomy import HANDLE_GRASP, LIFT, PRESS, SUPPORT, WRAP_GRASP
 from stages.instructions.embed import encode
 from stages.point_affordance import data, scores
@@ -175,3 +177,75 @@ def test_ground_truth_is_the_named_part_affording_the_instructed_action_or_all_t
     assert np.array_equal(gt[5], part[0] <= 1)     # the named part does not afford Lift: the same
     with pytest.raises(ValueError, match=r"instruction x/0: field 'object_id' = 'cup-9' is not an ingest object"):
         data.action_rows([{"instruction_id": "x/0", "object_id": "cup-9", "label": 1}], objects, "test")
+
+
+def test_a_rotated_copy_turns_points_and_normals_alike_and_keeps_the_patches():
+    objects = toy_objects(2)
+    objects.normals = objects.normals * np.array([1, 0.5, 2], np.float32)   # not the positions
+    objects.normals /= np.linalg.norm(objects.normals, axis=-1, keepdims=True)
+    rows = [{"object_row": 1, "text_row": 0}, {"object_row": 0, "text_row": 1}]
+    rotations = data.random_rotations(2, "so3", torch.Generator().manual_seed(0))
+    turned, turned_rows = data.rotated(objects, rows, rotations)
+    assert [r["object_row"] for r in turned_rows] == [0, 1] and turned.ids == ["ball-1", "ball-0"]
+    for i, o in enumerate((1, 0)):
+        expected = data.normalise((objects.xyz[o] @ rotations[i].numpy().T)[None])[0]
+        assert np.allclose(turned.xyz[i], expected, atol=1e-5)
+        assert np.allclose(turned.normals[i], objects.normals[o] @ rotations[i].numpy().T, atol=1e-5)
+        assert np.array_equal(turned.groups[i], objects.groups[o])
+        assert np.array_equal(turned.nearest[i], objects.nearest[o])
+    assert np.allclose(np.abs(turned.xyz).max((1, 2)), 1, atol=1e-5)   # re-normalised to its own box
+
+
+def test_yaw_keeps_the_vertical_and_so3_turns_it():
+    gen = torch.Generator().manual_seed(0)
+    yaw, so3 = data.random_rotations(500, "yaw", gen), data.random_rotations(500, "so3", gen)
+    up = torch.tensor([0.0, 0.0, 1.0])
+    assert torch.allclose(yaw @ up, up.expand(500, 3), atol=1e-6)
+    assert (yaw[:, 0, 0] < 0).any() and (yaw[:, 0, 0] > 0).any()
+    assert abs(float((so3 @ up)[:, 2].mean())) < 0.1           # a uniform rotation sends +z anywhere
+    for rotations in (yaw, so3):
+        assert torch.allclose(rotations @ rotations.transpose(1, 2), torch.eye(3).expand(500, 3, 3), atol=1e-5)
+        assert torch.allclose(torch.linalg.det(rotations), torch.ones(500), atol=1e-5)
+
+
+def test_token_dropout_drops_words_from_tokens_and_sentence_but_never_a_whole_instruction():
+    from stages.point_affordance.train import drop_tokens
+
+    texts = ["Grip the handle of the mug.", "Twist the cap of the bottle to open it."]
+    sentence, tokens, mask = encode(texts * 32, "hashing", 12, 64, Logger("t"))
+    inputs = {"tokens": torch.from_numpy(tokens.astype(np.float32)), "token_mask": torch.from_numpy(mask),
+              "sentence": torch.from_numpy(sentence)}
+    gen = torch.Generator().manual_seed(0)
+    assert drop_tokens(inputs, 0.0, gen) is inputs
+    nothing_dropped = drop_tokens(inputs, 1e-9, gen)
+    assert torch.equal(nothing_dropped["token_mask"], inputs["token_mask"])
+    assert torch.allclose(nothing_dropped["sentence"], inputs["sentence"], atol=1e-3)   # MiniLM's own pooling
+    dropped = drop_tokens(inputs, 0.9, gen)
+    kept = dropped["token_mask"]
+    assert not (kept & ~inputs["token_mask"]).any() and kept.any(1).all()
+    assert kept.sum() < inputs["token_mask"].sum() / 2
+    changed = (kept != inputs["token_mask"]).any(1)
+    assert (torch.linalg.norm(dropped["sentence"] - inputs["sentence"], dim=1)[changed] > 1e-3).all()
+    assert torch.allclose(torch.linalg.norm(dropped["sentence"], dim=1), torch.ones(64), atol=1e-5)
+
+
+def test_the_test_sets_carry_the_truth_with_the_points_and_a_model_without_rotations_fails_so3(tmp_path):
+    from stages.point_affordance.evaluation import evaluate
+
+    model, _, objects, emb, trained = toy_train(tmp_path / "train", rotation="none")
+    pairs = [(r, phrasing) for phrasing in ("seen", "held_out") for r in trained]
+    rows = [{**r, "split": "test", "phrasing": phrasing, "category": "ball", "instruction_id": f"{k}"}
+            for k, (r, phrasing) in enumerate(pairs)]
+    out = tmp_path / "out"
+    out.mkdir()
+    ctx = Context("point_affordance", "k", toy_params(rotation="none"), 0, out, {}, {}, None, Logger("t"))
+    maps = predict(model, objects, emb, rows, 8)
+    evaluate(ctx, model, objects, emb, rows, maps, data.ground_truth(objects, rows))
+    m = ctx.metrics
+    assert m["test_items"] == m["test_unseen_phrasing_items"] == m["test_yaw_items"] == m["test_so3_items"] == 8
+    assert "test_handwritten_items" not in m and "val_items" not in m
+    # the halves are top and bottom: a turn about the vertical keeps them where they were, any turn does not
+    assert m["test_yaw_aiou"] > 0.7 and m["test_aiou"] - m["test_yaw_aiou"] < 0.1
+    assert m["test_so3_aiou"] < m["test_aiou"] - 0.2, m
+    items = pq.read_table(out / layout.EVAL_TABLE).to_pylist()
+    assert [i["test_set"] for i in items] == ["seen"] * 8 + ["unseen_phrasing"] * 8 + ["yaw"] * 8 + ["so3"] * 8
