@@ -16,6 +16,9 @@ class InstructionsParams:
     """Instructions per val/test sample from the held-out bank (evaluation only, never trained on)."""
     handwritten_per_sample: int = 3
     """Instructions per test sample of an action from the hand-written set (evaluation only)."""
+    compose_rate: float = 0.5
+    """Training text augmentation: the share of train-split instructions (of the 8 actions) built from a
+    verb phrase, a part reference and a purpose (templates.VERB_PHRASES) instead of a bank sentence."""
     frame_rate: float = 0.5
     """Training text augmentation: the share of train-split instructions said as a request or a
     question (templates.FRAMES: "Could you grip the handle of the mug?")."""
@@ -44,8 +47,9 @@ class InstructionsParams:
         if not 0 <= self.held_out_per_sample <= MAX_HELD_OUT or not 0 <= self.handwritten_per_sample <= MAX_HANDWRITTEN:
             raise ValueError(f"held_out_per_sample must be in 0..{MAX_HELD_OUT} and handwritten_per_sample in "
                              f"0..{MAX_HANDWRITTEN}; got {self.held_out_per_sample}, {self.handwritten_per_sample}")
-        if not 0 <= self.frame_rate <= 1:
-            raise ValueError(f"frame_rate must be in [0, 1], got {self.frame_rate}")
+        if not 0 <= self.frame_rate <= 1 or not 0 <= self.compose_rate <= 1:
+            raise ValueError(f"frame_rate and compose_rate must be in [0, 1], got {self.frame_rate}, "
+                             f"{self.compose_rate}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if bool(self.llm_url) != bool(self.llm_model):

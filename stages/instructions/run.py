@@ -89,6 +89,7 @@ class Writer:
         self.fallbacks = Counter()
         self.not_afforded = 0
         self.framed = 0
+        self.composed = 0
 
     def instructions(self, s: dict, label: int) -> list[dict]:
         """The sample's seen-bank instructions (train-split ones framed at frame_rate), then on val/test
@@ -98,6 +99,7 @@ class Writer:
         written, backends = self.texts(label, s["category"], part, rng)
         phrasings = ["seen"] * len(written)
         if s["split"] == "train":
+            written = self.composed_some(written, label, s["category"], part, self.ctx.rng("compose", s["sample_id"]))
             written = self.framed_some(written, self.ctx.rng("frame", s["sample_id"]))
         for phrasing, n, splits in (("held_out", self.p.held_out_per_sample, ("val", "test")),
                                     ("handwritten", self.p.handwritten_per_sample, ("test",))):
@@ -108,6 +110,17 @@ class Writer:
                  "category": s["category"], "split": s["split"], "label": label, "part": w.part, "text": w.text,
                  "backend": backend, "phrasing": phrasing}
                 for k, (w, backend, phrasing) in enumerate(zip(written, backends, phrasings))]
+
+    def composed_some(self, written: list[templates.Written], label: int, category: str, part: str,
+                      rng) -> list[templates.Written]:
+        if label not in templates.VERB_PHRASES or self.p.compose_rate <= 0:
+            return written
+        out = []
+        for w in written:
+            composed = rng.random() < self.p.compose_rate
+            out.append(templates.compose(label, category, part, rng) if composed else w)
+            self.composed += composed
+        return out
 
     def framed_some(self, written: list[templates.Written], rng) -> list[templates.Written]:
         out = []
@@ -203,6 +216,7 @@ def metrics(rows, texts, mask, samples, classed, writer) -> dict[str, float]:
     for phrasing in templates.PHRASINGS:
         m[f"instructions_{phrasing}"] = sum(r["phrasing"] == phrasing for r in rows)
     m["instructions_train_framed"] = writer.framed
+    m["instructions_train_composed"] = writer.composed
     m["instructions_llm"] = sum(r["backend"] == "llm" for r in rows)
     m["instructions_template"] = sum(r["backend"] == "template" for r in rows)
     for reason, count in sorted(writer.fallbacks.items()):

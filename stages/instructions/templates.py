@@ -264,6 +264,30 @@ PART_ALIASES: dict[tuple[str, str], str] = {
 FRAMES: tuple[str, ...] = ("Please {}.", "Could you {}?", "Can you {}?", "I need you to {}.", "Go ahead and {}.",
                            "Now {}.")
 
+# Training-only text augmentation (instructions' compose_rate): an instruction built from parts — a
+# verb phrase of its class (only verbs the seen bank uses), a reference to the part ({target}: "the
+# handle of the mug" / "the mug's handle") or to the object by the part ({whole}: "the mug by its
+# handle" / "the mug by the handle"), and a purpose — instead of one of the bank's whole sentences.
+VERB_PHRASES: dict[int, tuple[str, ...]] = {
+    HANDLE_GRASP: ("grip {target}", "hold {whole}", "grab {target}", "grasp {whole}", "pick up {whole}",
+                   "hold {target}", "hold on to {target}", "carry {whole}"),
+    PRESS: ("press {target}", "push down on {target}", "press down on {target}", "push {target}",
+            "press on {target}"),
+    LIFT: ("lift {whole}", "lift {target}", "pick up {whole}", "raise {target}", "lift up {whole}",
+           "lift {whole} off the table"),
+    WRAP_GRASP: ("wrap your hand around {target}", "wrap your fingers around {target}",
+                 "close your hand around {target}", "hold your whole hand around {target}", "clasp {target}"),
+    TWIST: ("twist {target}", "turn {target}", "unscrew {target}", "twist off {target}", "grip and turn {target}"),
+    SUPPORT: ("support {whole}", "support {target} from below", "rest {target} on your palm",
+              "place your palm under {target}", "steady {whole}", "balance {target} on your palm"),
+    PULL: ("pull {target}", "pull {whole}", "draw {target} towards you", "yank {target}", "pull up on {target}",
+           "give {target} a pull"),
+    LEVER: ("lever {target}", "flip {target} up", "tilt {target}", "move {target} up and down", "work {target}",
+            "swing {target}"),
+}
+REFERENCES = {"target": ("the {part} of the {obj}", "the {obj}'s {part}"),
+              "whole": ("the {obj} by its {part}", "the {obj} by the {part}")}
+
 GENERIC_PURPOSES: dict[int, tuple[str, ...]] = {
     HANDLE_GRASP: ("to pick it up",), PRESS: ("to operate it",), LIFT: ("to move it",),
     WRAP_GRASP: ("to hold it steady",), TWIST: ("to open it",), SUPPORT: ("to keep it steady",),
@@ -314,7 +338,7 @@ ACTION_WORDS: dict[int, tuple[str, ...]] = {
     NO_GRASP: ("near", "hover", "without touching", "close to", "approach", "beside", "away from", "short of"),
 }
 assert set(TEMPLATES) == set(HELD_OUT) == set(ACTION_WORDS) == set(GENERIC_PURPOSES)
-assert set(HANDWRITTEN) == set(ACTIONS)
+assert set(HANDWRITTEN) == set(VERB_PHRASES) == set(ACTIONS)
 BANKS: dict[str, dict[int, tuple[str, ...]]] = {"seen": TEMPLATES, "held_out": HELD_OUT, "handwritten": HANDWRITTEN}
 assert tuple(BANKS) == PHRASINGS
 
@@ -361,6 +385,19 @@ def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "se
         why = whys[int(rng.integers(len(whys)))] if whys and "{purpose}" in template and rng.random() < 0.5 else ""
         written.append(Written(fill(template, category, part, why), part if names_part(template) else ""))
     return written
+
+
+def compose(label: int, category: str, part: str, rng) -> Written:
+    """One instruction from VERB_PHRASES × REFERENCES × a purpose (half the time), never a held-out
+    phrasing: "Carry the pot by its handle to move it off the stove."."""
+    phrases = VERB_PHRASES[label]
+    phrase = phrases[int(rng.integers(len(phrases)))]
+    for slot, forms in REFERENCES.items():
+        phrase = phrase.replace("{" + slot + "}", forms[int(rng.integers(len(forms)))])
+    whys = purposes(category, label, part)
+    template = phrase[0].upper() + phrase[1:] + "{purpose}."
+    why = whys[int(rng.integers(len(whys)))] if whys and rng.random() < 0.5 else ""
+    return Written(fill(template, category, part, why), part)
 
 
 def frame(text: str, rng) -> str:

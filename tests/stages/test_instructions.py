@@ -203,10 +203,28 @@ def test_stage_writes_instructions_for_classed_samples_only_with_their_embedding
     assert ctx.metrics["instructions"] == 15 and ctx.metrics["instructions_handwritten"] == 3
 
 
-def test_frames_touch_only_training_instructions(tmp_path):
+def test_composed_instructions_never_repeat_a_held_out_or_hand_written_phrasing():
+    rng = np.random.default_rng(0)
+    for category, parts in PART_AFFORDANCES.items():
+        for part, affordances in parts.items():
+            for label in affordances:
+                evaluated = {templates.fill(t, category, part, why) for t in
+                             templates.HELD_OUT[label] + templates.HANDWRITTEN[label]
+                             for why in ("",) + templates.purposes(category, label, part)}
+                composed = [templates.compose(label, category, part, rng) for _ in range(30)]
+                assert not {w.text for w in composed} & evaluated
+                assert all(w.part == part and llm.check(w.text, label, category) == "" for w in composed), composed
+
+
+def test_frames_and_composition_touch_only_training_instructions(tmp_path):
     up = fake_upstream(tmp_path / "up")
-    plain, _ = run_stage(tmp_path / "plain", up, frame_rate=0.0)
-    framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0)
+    plain, _ = run_stage(tmp_path / "plain", up, frame_rate=0.0, compose_rate=0.0)
+    composed, ctx = run_stage(tmp_path / "composed", up, frame_rate=0.0, compose_rate=1.0)
+    train = [(a, b) for a, b in zip(layout.read_instructions(plain), layout.read_instructions(composed))
+             if a["split"] == "train"]
+    assert all((a["text"] != b["text"]) == (a["label"] in ACTIONS) for a, b in train)   # No-grasp is not composed
+    assert ctx.metrics["instructions_train_composed"] == 3
+    framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0, compose_rate=0.0)
     before, after = layout.read_instructions(plain), layout.read_instructions(framed)
     train = [(a["text"], b["text"]) for a, b in zip(before, after) if a["split"] == "train"]
     assert all(b.lower().rstrip("?.").endswith(a.lower().rstrip(".")) and a != b for a, b in train)
