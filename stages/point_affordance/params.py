@@ -46,7 +46,7 @@ class PointAffordanceParams:
     rotation: str = "yaw"
     """Training augmentation: a random rotation per object, "none", "yaw" (about the vertical axis) or
     "so3" (any), of points and normals together."""
-    token_dropout: float = 0.25
+    token_dropout: float = 0.0
     """Training augmentation: the probability that an instruction token is dropped (from the tokens the
     patches attend to and from the pooled sentence embedding alike)."""
     checkpoint_every: int = 250
