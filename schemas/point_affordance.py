@@ -15,8 +15,9 @@
                                         set (test_*, test_unseen_phrasing_*, test_handwritten_*, test_yaw_*,
                                         test_so3_*; val_* alike), robustness
 
-Pose: the network expects an object upright with +z up (the synthetic world's and the importers'
-canonical frame); it is trained with random turns about +z (`rotation`), so its heading is free.
+Pose: the network expects an object upright with +z up (the synthetic world's object frame; the
+importers keep each dataset's own object frame, so on real data "up" is that frame's z); it is
+trained with random turns about +z (`rotation`), so its heading is free.
 Coordinates are normalised per object (bounding-box centre at 0, largest half-extent 1).
 
 Ground truth of a (sample, instruction) is binary per point: 1 where the point's part affords the
