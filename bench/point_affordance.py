@@ -15,12 +15,12 @@ def run() -> dict:
     os.environ.pop("GRASPLINE_STAGES", None)
     import torch
 
+    from hoi.models.point_affordance import affordance_loss
+    from hoi.text import encode
     from pipeline.profiles import build_params, load_profiles
     from pipeline.progress import Logger
     from pipeline.registry import load_dag
-    from stages.instructions.embed import encode
     from stages.point_affordance import data
-    from stages.point_affordance.model import affordance_loss
     from stages.point_affordance.train import augment, build
 
     dag = load_dag()
@@ -73,6 +73,8 @@ def spheres(n: int, points: int, groups: int, group_size: int, data):
     rng = np.random.default_rng(0)
     xyz = rng.standard_normal((n, points, 3)).astype(np.float32)
     xyz /= np.linalg.norm(xyz, axis=2, keepdims=True)
-    parts = [data.patches(c, groups, group_size) for c in xyz]
+    from hoi.models.point_affordance import patches
+
+    parts = [patches(c, groups, group_size) for c in xyz]
     return data.Objects([f"ball-{i}" for i in range(n)], ["ball"] * n, ["train"] * n, xyz, xyz.copy(),
                         *(np.stack([q[j] for q in parts]) for j in range(4)), np.zeros((n, points, 10), bool))

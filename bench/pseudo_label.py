@@ -15,9 +15,8 @@ OBJECT_POINTS, HAND_POINTS, BATCH, REPEATS = 2048, 1024, 64, 5
 def _network_rate(params, threads: int) -> float:
     import torch
 
+    from hoi.models.grasp_classifier import CHANNELS, PointBertClassifier
     from schemas.taxonomy import NUM_CLASSES
-    from stages.pseudo_label.cloud import CHANNELS
-    from stages.pseudo_label.model import PointBertClassifier
 
     torch.set_num_threads(threads)
     torch.manual_seed(0)
@@ -33,7 +32,7 @@ def _network_rate(params, threads: int) -> float:
 
 
 def _input_rate(params, n: int = 64) -> float:
-    from stages.pseudo_label.cloud import canonicalise, sample_and_group
+    from hoi.models.grasp_classifier import canonicalise, sample_and_group
 
     rng = np.random.default_rng(0)
     clouds = [(rng.normal(size=(OBJECT_POINTS, 3)) * 0.1, rng.normal(size=(HAND_POINTS, 3)) * 0.05 + 0.1)

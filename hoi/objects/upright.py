@@ -51,3 +51,23 @@ def stable_upright(vertices: np.ndarray, faces: np.ndarray) -> Upright:
     best = int(np.argmax(probabilities))
     rotation = transforms[best][:3, :3]
     return Upright(rotation, rotation.T @ np.array([0.0, 0, 1]), float(probabilities[best]), "stable pose")
+
+
+def random_rotations(n: int, kind: str, gen):
+    """(n, 3, 3) float32 rotations: "yaw" uniform about the vertical axis (+z, the objects' up), "so3"
+    uniform over all rotations (a normalised Gaussian quaternion), "none" the identity."""
+    import torch
+
+    if kind == "none":
+        return torch.eye(3).expand(n, 3, 3).clone()
+    if kind == "yaw":
+        angle = torch.rand(n, generator=gen) * 2 * torch.pi
+        c, s, zero, one = torch.cos(angle), torch.sin(angle), torch.zeros(n), torch.ones(n)
+        return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], 1).reshape(n, 3, 3)
+    if kind == "so3":
+        quaternion = torch.randn(n, 4, generator=gen)
+        w, x, y, z = (quaternion / quaternion.norm(dim=1, keepdim=True)).unbind(1)
+        return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+                            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(n, 3, 3)
+    raise ValueError(f"rotation must be one of none, yaw, so3, got {kind!r}")

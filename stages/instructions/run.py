@@ -7,12 +7,13 @@ from collections import Counter
 
 import numpy as np
 
+from hoi.text import encode
 from schemas import ingest as ingest_layout
 from schemas import instructions as layout
 from schemas.outputs import arrow_schema
 from schemas.pseudo_label import read_labels
 from schemas.taxonomy import AFFORDANCES, NO_GRASP, NULL
-from stages.instructions import embed, llm, templates
+from stages.instructions import llm, templates
 
 
 def run(ctx):
@@ -31,7 +32,7 @@ def run(ctx):
     for r in rows:
         r["text_row"] = text_row[r["text"]]
     t0 = time.perf_counter()
-    sentence, tokens, mask = embed.encode(texts, p.encoder, p.max_tokens, p.batch_size, ctx.log)
+    sentence, tokens, mask = encode(texts, p.encoder, p.max_tokens, p.batch_size, ctx.log)
     embed_s = time.perf_counter() - t0
     write(ctx, rows, texts, sentence, tokens, mask)
     ctx.metrics.update(metrics(rows, texts, mask, samples, classed, writer))

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hoi.models.point_affordance import normalise, patches
 from schemas import ingest as ingest_layout
 from schemas.taxonomy import ACTIONS
 
@@ -70,33 +71,6 @@ def load_objects(path, groups: int, group_size: int, log) -> Objects:
                    part_index, [json.loads(o["part_names_json"]) for o in table])
 
 
-def normalise(points: np.ndarray) -> np.ndarray:
-    """(O, P, 3): each cloud's bbox centred at 0 and scaled so that its largest half-extent is 1."""
-    lo, hi = points.min(1, keepdims=True), points.max(1, keepdims=True)
-    half = (hi - lo).max(-1, keepdims=True) / 2
-    return ((points - (lo + hi) / 2) / np.maximum(half, 1e-9)).astype(np.float32)
-
-
-def random_rotations(n: int, kind: str, gen):
-    """(n, 3, 3) float32 rotations: "yaw" uniform about the vertical axis (+z, the objects' up), "so3"
-    uniform over all rotations (a normalised Gaussian quaternion), "none" the identity."""
-    import torch
-
-    if kind == "none":
-        return torch.eye(3).expand(n, 3, 3).clone()
-    if kind == "yaw":
-        angle = torch.rand(n, generator=gen) * 2 * torch.pi
-        c, s, zero, one = torch.cos(angle), torch.sin(angle), torch.zeros(n), torch.ones(n)
-        return torch.stack([c, -s, zero, s, c, zero, zero, zero, one], 1).reshape(n, 3, 3)
-    if kind == "so3":
-        quaternion = torch.randn(n, 4, generator=gen)
-        w, x, y, z = (quaternion / quaternion.norm(dim=1, keepdim=True)).unbind(1)
-        return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-                            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-                            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)], 1).reshape(n, 3, 3)
-    raise ValueError(f"rotation must be one of none, yaw, so3, got {kind!r}")
-
-
 def rotate(xyz, normals, rotations):
     """Clouds (n, P, 3) and normals turned by rotations (n, 3, 3) (torch), then re-normalised to their
     own bounding box as a cloud given in that pose would be."""
@@ -117,24 +91,6 @@ def rotated(objects: Objects, rows: list[dict], rotations) -> tuple[Objects, lis
                      xyz.numpy(), normals.numpy(), objects.centres[o], objects.groups[o], objects.nearest[o],
                      objects.weights[o], objects.affords[o])
     return turned, [{**r, "object_row": i} for i, r in enumerate(rows)]
-
-
-def patches(cloud: np.ndarray, M: int, K: int):
-    """FPS centres (M,), their K nearest points (M, K), each point's 3 nearest centres (P, 3) and weights."""
-    import fpsample
-    from scipy.spatial import cKDTree
-
-    centres = np.sort(fpsample.bucket_fps_kdline_sampling(cloud, M, h=5, start_idx=0)).astype(np.int64)
-    groups = cKDTree(cloud).query(cloud[centres], k=K)[1].reshape(M, K).astype(np.int64)
-    dist, nearest = cKDTree(cloud[centres]).query(cloud, k=min(3, M))
-    dist, nearest = dist.reshape(len(cloud), -1), nearest.reshape(len(cloud), -1)
-    w = 1.0 / np.maximum(dist, 1e-8)
-    w /= w.sum(1, keepdims=True)
-    if w.shape[1] < 3:   # fewer than 3 centres: repeat the nearest one with weight 0
-        pad = 3 - w.shape[1]
-        nearest = np.concatenate([nearest, np.repeat(nearest[:, :1], pad, 1)], 1)
-        w = np.concatenate([w, np.zeros((len(w), pad))], 1)
-    return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
 
 
 def action_rows(instructions: list[dict], objects: Objects, where: str) -> list[dict]:

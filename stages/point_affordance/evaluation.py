@@ -6,6 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from hoi.objects.upright import random_rotations
 from schemas import point_affordance as layout
 from schemas.outputs import arrow_schema
 from schemas.taxonomy import ACTIONS, AFFORDANCES
@@ -60,7 +61,7 @@ def evaluate(ctx, model, objects, embeddings, rows, maps, gt) -> list[dict]:
 def rotated_maps(ctx, model, objects, embeddings, rows, test_set: TestSet, split: str) -> np.ndarray:
     """Maps of `rows` with each pair's object turned by its own random rotation (seeded per set and split)."""
     gen = torch.Generator().manual_seed(ctx.torch_seed(f"rotation-{test_set.name}-{split}"))
-    rotations = data.random_rotations(len(rows), test_set.rotation, gen)
+    rotations = random_rotations(len(rows), test_set.rotation, gen)
     out = np.zeros((len(rows), objects.xyz.shape[1]), np.float32)
     for start in range(0, len(rows), ROTATED_CHUNK):
         stop = min(start + ROTATED_CHUNK, len(rows))

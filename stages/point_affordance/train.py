@@ -7,8 +7,9 @@ import time
 import numpy as np
 import torch
 
-from stages.point_affordance.data import batch, random_rotations, rotate
-from stages.point_affordance.model import PointAffordanceNet, affordance_loss
+from hoi.models.point_affordance import PointAffordanceNet, affordance_loss
+from hoi.objects.upright import random_rotations
+from stages.point_affordance.data import batch, rotate
 
 
 def build(p) -> PointAffordanceNet:

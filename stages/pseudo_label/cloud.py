@@ -1,16 +1,5 @@
-"""The classifier's input: the joint hand–object cloud, canonicalised, FPS-sampled and grouped.
-
-Canonical frame: origin at the centre of the object's bounding box, the axes of the object's own
-frame (ingest writes every sample in it), and lengths divided by the object's radius (the largest
-distance of an object point from that origin), so every object fits the unit sphere and the hand
-keeps its pose relative to it. Each point carries more channels: a flag (1 hand, 0 object); its
-contact, exp(−d / CONTACT_SCALE_M) with d the metric distance to the nearest point of the other cloud,
-so the network sees which part of the object the hand touches and which of the hand touches it; and
-its position in the hand's own frame (axes: the hand model's root orientation; origin: the hand
-points' centroid; lengths / HAND_SCALE_M). The hand frame shows the hand's shape, and the object
-around it, apart from where the hand is: in the object frame alone the two are confounded, and the
-classifier learnt a category's grasps from their placement on its few training instances.
-"""
+"""The pseudo_label samples: the ingest table as columns, and every sample's joint hand–object cloud
+canonicalised, FPS-sampled and grouped (`hoi.models.grasp_classifier` defines the cloud)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -18,12 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
+from hoi.models.grasp_classifier import CHANNELS, canonicalise, sample_and_group
 from schemas import ingest as layout
-
-HAND, OBJECT = 1.0, 0.0
-CONTACT_SCALE_M = 0.01   # 1 cm: touching points ~1, a finger's width away ~0.2
-HAND_SCALE_M = 0.1       # hand-frame lengths in units of 10 cm (a hand spans about 2)
-CHANNELS = 8             # x, y, z, hand flag, contact, x, y, z in the hand frame
 
 
 @dataclass
@@ -92,53 +77,6 @@ def joint_clouds(ingest: Path, rows: list[dict]):
                              f"{e}") from None
         yield (np.asarray(object_points[object_row[r["object_id"]]]), np.asarray(shards[r["shard"]][r["row"]]),
                rotation)
-
-
-def canonicalise(object_points: np.ndarray, hand_points: np.ndarray, hand_rotation: np.ndarray) -> np.ndarray:
-    """(P + H, CHANNELS) float32: both clouds in the canonical frame, with the hand flag, contact and the
-    position in the hand frame (hand_rotation (3, 3): the hand's axes in the object frame)."""
-    from scipy.spatial import cKDTree
-
-    centre = (object_points.min(0) + object_points.max(0)) / 2
-    radius = max(float(np.linalg.norm(object_points - centre, axis=1).max()), 1e-6)
-    points = np.concatenate([object_points, hand_points])
-    flag = np.concatenate([np.full(len(object_points), OBJECT), np.full(len(hand_points), HAND)])
-    gap = np.concatenate([cKDTree(hand_points).query(object_points)[0], cKDTree(object_points).query(hand_points)[0]])
-    contact = np.exp(-gap / CONTACT_SCALE_M)
-    in_hand = (points - hand_points.mean(0)) @ hand_rotation / HAND_SCALE_M
-    channels = [(points - centre) / radius, flag[:, None], contact[:, None], in_hand]
-    return np.concatenate(channels, axis=1).astype(np.float32)
-
-
-def fps(points: np.ndarray, n: int) -> np.ndarray:
-    """Indices of n farthest points of (M, 3) points, starting from point 0 (deterministic)."""
-    import fpsample
-
-    if n >= len(points):
-        return np.arange(len(points))
-    height = 3 if len(points) <= 4096 else 7
-    return np.sort(fpsample.bucket_fps_kdline_sampling(np.ascontiguousarray(points, dtype=np.float32), n, h=height,
-                                                       start_idx=0)).astype(np.int64)
-
-
-def sample_and_group(cloud: np.ndarray, num_points: int, groups: int, group_size: int):
-    """FPS the (M, C) cloud to N points, then Point-BERT's grouping: G FPS centres, k nearest each.
-
-    Returns the sampled cloud (N, C), neighbourhoods (G, k, C) with xyz relative to their centre, and
-    centres (G, 3). A cloud with fewer than N points is padded by repeating points.
-    """
-    idx = fps(cloud[:, :3], num_points)
-    if len(idx) < num_points:
-        idx = np.resize(idx, num_points)
-    sampled = cloud[idx]                                              # (N, C)
-    centre_idx = fps(sampled[:, :3], groups)
-    centres = sampled[centre_idx, :3]                                 # (G, 3)
-    d2 = ((centres[:, None, :] - sampled[None, :, :3]) ** 2).sum(-1)  # (G, N)
-    knn = np.argpartition(d2, group_size - 1, axis=1)[:, :group_size]  # (G, k), unordered
-    knn = np.take_along_axis(knn, np.argsort(np.take_along_axis(d2, knn, 1), axis=1, kind="stable"), 1)
-    neighbourhoods = sampled[knn].copy()                              # (G, k, C)
-    neighbourhoods[..., :3] -= centres[:, None, :]
-    return sampled, neighbourhoods, centres
 
 
 def group_all(samples: Samples, ingest: Path, rows: list[dict], params, log) -> None:

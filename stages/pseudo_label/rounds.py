@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hoi.models.grasp_classifier import canonicalise
 from schemas import pseudo_label as layout
 from schemas.ingest import SPLITS, UNLABELLED
 from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
@@ -78,7 +79,7 @@ class SelfTraining:
                  review_files: dict[int, Path]):
         import torch
 
-        from stages.pseudo_label.model import PointBertClassifier
+        from hoi.models.grasp_classifier import PointBertClassifier
 
         self.ctx, self.params = ctx, ctx.params
         self.samples, self.rows, self.unlabelled, self.truth = samples, rows, unlabelled, truth
@@ -186,7 +187,7 @@ class SelfTraining:
         size = min(self.params.sheet_size, len(new))
         picked = self.ctx.rng("sheet", number).choice(new, size, replace=False)  # seeded, in random order
         ingest = self.ctx.upstream["ingest"].path
-        full = [cloud.canonicalise(*joint) for joint in cloud.joint_clouds(ingest, [self.rows[i] for i in picked])]
+        full = [canonicalise(*joint) for joint in cloud.joint_clouds(ingest, [self.rows[i] for i in picked])]
         items = sheet.make_items([self.samples.ids[i] for i in picked], [self.samples.category[i] for i in picked],
                                  self.labels.label[picked], self.labels.confidence[picked], full,
                                  self.params.sheet_image_px)

@@ -9,6 +9,7 @@ import dataclasses
 
 import numpy as np
 
+from hoi.models.grasp_classifier import HAND_SCALE_M
 from schemas import pseudo_label as layout
 from schemas.ingest import SPLITS
 from schemas.outputs import arrow_schema
@@ -70,7 +71,7 @@ def _write_classifier(ctx, model) -> None:
         "architecture": "PointBertClassifier", "num_classes": NUM_CLASSES, "classes": list(AFFORDANCES),
         "input": "joint hand–object cloud; origin = object bbox centre, object-frame axes (z up), lengths / object "
                  "radius; channel 3 = 1 for hand points; channel 4 = contact; channels 5-7 = the point in the "
-                 f"hand's root frame (origin at the hand points' centroid, lengths / {cloud.HAND_SCALE_M} m); "
+                 f"hand's root frame (origin at the hand points' centroid, lengths / {HAND_SCALE_M} m); "
                  "FPS to num_points; groups = FPS centres + kNN",
         **{f.name: getattr(params, f.name) for f in dataclasses.fields(params)
            if f.name in ("num_points", "groups", "group_size", "token_hidden", "width", "depth", "heads",

@@ -10,6 +10,7 @@ import pyarrow.parquet as pq
 import pytest
 
 from hoi.objects.categories import PART_AFFORDANCES
+from hoi.text import encode
 from pipeline.context import Context
 from pipeline.progress import Logger
 from schemas import ingest as ingest_layout
@@ -17,7 +18,7 @@ from schemas import instructions as layout
 from schemas import pseudo_label as labels_layout
 from schemas.outputs import arrow_schema
 from schemas.taxonomy import ACTIONS, AFFORDANCES, HANDLE_GRASP, LIFT, NO_GRASP, NULL, SUPPORT, TWIST, WRAP_GRASP
-from stages.instructions import embed, llm, templates
+from stages.instructions import llm, templates
 from stages.instructions.params import InstructionsParams
 from stages.instructions.run import Writer, run
 from tests.stages.test_llm_client import ChatServer
@@ -127,8 +128,8 @@ def test_llm_replies_are_checked_and_failures_fall_back_to_templates(tmp_path, m
 
 def test_hashing_embedding_is_deterministic_and_normalised():
     log = Logger("t")
-    s1, t1, m1 = embed.encode(["Grip the handle of the mug.", "Twist the cap."], "hashing", 8, 1, log)
-    s2, t2, _ = embed.encode(["Grip the handle of the mug.", "Twist the cap."], "hashing", 8, 2, log)
+    s1, t1, m1 = encode(["Grip the handle of the mug.", "Twist the cap."], "hashing", 8, 1, log)
+    s2, t2, _ = encode(["Grip the handle of the mug.", "Twist the cap."], "hashing", 8, 2, log)
     assert np.array_equal(s1, s2) and np.array_equal(t1, t2)
     assert np.allclose(np.linalg.norm(s1, axis=1), 1, atol=1e-5)
     assert m1.sum(1).tolist() == [7, 4] and s1.shape == (2, layout.EMBEDDING_DIM)

@@ -7,13 +7,14 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from hoi.models.point_affordance import PointAffordanceNet, dice_loss, focal_loss, normalise, patches
+from hoi.objects.upright import random_rotations
+from hoi.text import encode
 from pipeline.context import Context
 from pipeline.progress import Logger
 from schemas import point_affordance as layout
 from schemas.taxonomy import HANDLE_GRASP, LIFT, PRESS, SUPPORT, WRAP_GRASP
-from stages.instructions.embed import encode
 from stages.point_affordance import data, scores
-from stages.point_affordance.model import PointAffordanceNet, dice_loss, focal_loss
 from stages.point_affordance.params import PointAffordanceParams
 from stages.point_affordance.train import predict, train
 
@@ -69,7 +70,7 @@ def cloud(n=256, seed=0):
 def toy_objects(n_objects=4, n=256, groups=16, k=24):
     """Spheres whose top half affords Press and bottom half Support (per-point affords table)."""
     xyz = np.stack([cloud(n, s) * (1 + 0.1 * s) for s in range(n_objects)])
-    parts = [data.patches(c, groups, k) for c in xyz]
+    parts = [patches(c, groups, k) for c in xyz]
     affords = np.zeros((n_objects, n, 10), bool)
     affords[..., PRESS] = xyz[..., 2] > 0
     affords[..., SUPPORT] = xyz[..., 2] <= 0
@@ -184,11 +185,11 @@ def test_a_rotated_copy_turns_points_and_normals_alike_and_keeps_the_patches():
     objects.normals = objects.normals * np.array([1, 0.5, 2], np.float32)   # not the positions
     objects.normals /= np.linalg.norm(objects.normals, axis=-1, keepdims=True)
     rows = [{"object_row": 1, "text_row": 0}, {"object_row": 0, "text_row": 1}]
-    rotations = data.random_rotations(2, "so3", torch.Generator().manual_seed(0))
+    rotations = random_rotations(2, "so3", torch.Generator().manual_seed(0))
     turned, turned_rows = data.rotated(objects, rows, rotations)
     assert [r["object_row"] for r in turned_rows] == [0, 1] and turned.ids == ["ball-1", "ball-0"]
     for i, o in enumerate((1, 0)):
-        expected = data.normalise((objects.xyz[o] @ rotations[i].numpy().T)[None])[0]
+        expected = normalise((objects.xyz[o] @ rotations[i].numpy().T)[None])[0]
         assert np.allclose(turned.xyz[i], expected, atol=1e-5)
         assert np.allclose(turned.normals[i], objects.normals[o] @ rotations[i].numpy().T, atol=1e-5)
         assert np.array_equal(turned.groups[i], objects.groups[o])
@@ -198,7 +199,7 @@ def test_a_rotated_copy_turns_points_and_normals_alike_and_keeps_the_patches():
 
 def test_yaw_keeps_the_vertical_and_so3_turns_it():
     gen = torch.Generator().manual_seed(0)
-    yaw, so3 = data.random_rotations(500, "yaw", gen), data.random_rotations(500, "so3", gen)
+    yaw, so3 = random_rotations(500, "yaw", gen), random_rotations(500, "so3", gen)
     up = torch.tensor([0.0, 0.0, 1.0])
     assert torch.allclose(yaw @ up, up.expand(500, 3), atol=1e-6)
     assert (yaw[:, 0, 0] < 0).any() and (yaw[:, 0, 0] > 0).any()

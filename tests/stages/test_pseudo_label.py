@@ -7,12 +7,12 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
+from hoi.models.grasp_classifier import CHANNELS, HAND_SCALE_M, PointBertClassifier, canonicalise, sample_and_group
 from pipeline.progress import Logger
 from schemas import pseudo_label as layout
 from schemas.ingest import UNLABELLED
 from schemas.taxonomy import AFFORDANCES, NUM_CLASSES
 from stages.pseudo_label import cloud, filtering, verdicts
-from stages.pseudo_label.model import PointBertClassifier
 from stages.pseudo_label.params import PseudoLabelParams
 from tests.stages.toy_ingest import CLASSES, TOY, make_toy_ingest, run_stage
 
@@ -137,10 +137,10 @@ def test_verdict_folder_lists_rounds_and_refuses_other_csv_names(tmp_path):
 def test_canonical_frame_is_object_centred_and_scaled_with_hand_and_contact_channels():
     rng = np.random.default_rng(0)
     obj, hand = rng.normal(size=(100, 3)) * 0.05, rng.normal(size=(50, 3)) * 0.02 + 0.1
-    a = cloud.canonicalise(obj, hand, np.eye(3))
-    moved = cloud.canonicalise(obj + 7, hand + 7, np.eye(3))
-    scaled = cloud.canonicalise(obj * 3, hand * 3, np.eye(3))
-    assert a.shape == (150, cloud.CHANNELS) and np.allclose(a, moved, atol=1e-5)
+    a = canonicalise(obj, hand, np.eye(3))
+    moved = canonicalise(obj + 7, hand + 7, np.eye(3))
+    scaled = canonicalise(obj * 3, hand * 3, np.eye(3))
+    assert a.shape == (150, CHANNELS) and np.allclose(a, moved, atol=1e-5)
     assert np.allclose(a[:, :4], scaled[:, :4], atol=1e-5)          # geometry is scale-free...
     assert (scaled[:, 4] <= a[:, 4] + 1e-6).all()                   # ...contact is metric: farther apart, less
     assert np.abs(a[:100, :3]).max() <= 1 + 1e-6 and a[:100, 3].sum() == 0 and a[100:, 3].all()
@@ -154,9 +154,9 @@ def test_hand_frame_channels_show_the_hand_shape_wherever_the_hand_is():
     rotation = Rotation.random(random_state=3).as_matrix()   # the hand's axes in the object frame
     shape = (np.concatenate([obj, hand]) - hand.mean(0)) @ rotation   # both clouds in the hand's frame
     turn = Rotation.from_euler("z", 70, degrees=True).as_matrix()
-    here = cloud.canonicalise(obj, hand, rotation)
-    moved = cloud.canonicalise(obj, (hand - 0.1) @ turn.T + 0.2, turn @ rotation)   # same hand, placed elsewhere
-    assert np.allclose(here[:, 5:], shape / cloud.HAND_SCALE_M, atol=1e-5)
+    here = canonicalise(obj, hand, rotation)
+    moved = canonicalise(obj, (hand - 0.1) @ turn.T + 0.2, turn @ rotation)   # same hand, placed elsewhere
+    assert np.allclose(here[:, 5:], shape / HAND_SCALE_M, atol=1e-5)
     assert np.allclose(here[100:, 5:], moved[100:, 5:], atol=1e-5) and not np.allclose(here[100:, :3], moved[100:, :3])
 
 
@@ -180,17 +180,17 @@ def test_root_rotation_reads_each_hand_models_convention():
 def test_contact_channel_marks_the_touching_points_of_both_clouds():
     obj = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
     hand = np.array([[0.1, 0.001, 0], [0.5, 0.5, 0]])     # one point 1 mm off the middle object point
-    contact = cloud.canonicalise(obj, hand, np.eye(3))[:, 4]
+    contact = canonicalise(obj, hand, np.eye(3))[:, 4]
     assert contact[1] > 0.9 and contact[3] > 0.9                     # the touching pair
     assert (contact[[0, 2, 4]] < 1e-3).all()                         # everything ≥ 10 cm away
 
 
 def test_sampling_and_grouping_have_point_bert_shapes_and_are_deterministic():
     cloud_ = np.random.default_rng(1).normal(size=(500, 4)).astype(np.float32)
-    sampled, groups, centres = cloud.sample_and_group(cloud_, 128, 16, 8)
+    sampled, groups, centres = sample_and_group(cloud_, 128, 16, 8)
     assert sampled.shape == (128, 4) and groups.shape == (16, 8, 4) and centres.shape == (16, 3)
     assert np.allclose(groups[:, 0, :3], 0)  # each centre is its own nearest neighbour
-    again = cloud.sample_and_group(cloud_, 128, 16, 8)
+    again = sample_and_group(cloud_, 128, 16, 8)
     assert all(np.array_equal(x, y) for x, y in zip((sampled, groups, centres), again))
 
 
@@ -198,7 +198,7 @@ def test_classifier_gives_logits_per_class_and_ignores_the_order_of_groups():
     torch.manual_seed(0)
     sizes = {k: TOY[k] for k in ("width", "depth", "heads", "token_hidden", "head_hidden")}
     model = PointBertClassifier.from_params(PseudoLabelParams(**sizes), NUM_CLASSES).eval()
-    groups, centres = torch.randn(3, 8, 8, cloud.CHANNELS), torch.randn(3, 8, 3)
+    groups, centres = torch.randn(3, 8, 8, CHANNELS), torch.randn(3, 8, 3)
     order = torch.randperm(8)
     with torch.no_grad():
         logits = model(groups, centres)
@@ -366,7 +366,7 @@ def test_augmentation_turns_groups_and_centres_together_about_the_up_axis():
     from stages.pseudo_label.train import _augment
 
     torch.manual_seed(0)
-    groups, centres = torch.randn(4, 8, 8, cloud.CHANNELS), torch.randn(4, 8, 3)
+    groups, centres = torch.randn(4, 8, 8, CHANNELS), torch.randn(4, 8, 3)
     params = PseudoLabelParams(augment_scale=0.0, augment_shift=0.0, augment_rotate=True)
     g, c = _augment(groups, centres, params)
     assert torch.allclose(g[..., 3], groups[..., 3]) and torch.allclose(c[..., 2], centres[..., 2])

@@ -8,6 +8,7 @@ joined with the point's own coordinates and normal, and a per-point head gives t
 """
 from __future__ import annotations
 
+import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import nn
@@ -116,3 +117,29 @@ def affordance_loss(logits, g, alpha: float, gamma: float, dice_weight: float):
     """Eq. 17: L = L_focal + λ L_dice. Returns (total, focal, dice)."""
     focal, dice = focal_loss(logits, g, alpha, gamma), dice_loss(torch.sigmoid(logits), g)
     return focal + dice_weight * dice, focal, dice
+
+
+# --- the network's input: a cloud normalised to its box and cut into patches -----------------------
+def normalise(points: np.ndarray) -> np.ndarray:
+    """(O, P, 3): each cloud's bbox centred at 0 and scaled so that its largest half-extent is 1."""
+    lo, hi = points.min(1, keepdims=True), points.max(1, keepdims=True)
+    half = (hi - lo).max(-1, keepdims=True) / 2
+    return ((points - (lo + hi) / 2) / np.maximum(half, 1e-9)).astype(np.float32)
+
+
+def patches(cloud: np.ndarray, M: int, K: int):
+    """FPS centres (M,), their K nearest points (M, K), each point's 3 nearest centres (P, 3) and weights."""
+    import fpsample
+    from scipy.spatial import cKDTree
+
+    centres = np.sort(fpsample.bucket_fps_kdline_sampling(cloud, M, h=5, start_idx=0)).astype(np.int64)
+    groups = cKDTree(cloud).query(cloud[centres], k=K)[1].reshape(M, K).astype(np.int64)
+    dist, nearest = cKDTree(cloud[centres]).query(cloud, k=min(3, M))
+    dist, nearest = dist.reshape(len(cloud), -1), nearest.reshape(len(cloud), -1)
+    w = 1.0 / np.maximum(dist, 1e-8)
+    w /= w.sum(1, keepdims=True)
+    if w.shape[1] < 3:   # fewer than 3 centres: repeat the nearest one with weight 0
+        pad = 3 - w.shape[1]
+        nearest = np.concatenate([nearest, np.repeat(nearest[:, :1], pad, 1)], 1)
+        w = np.concatenate([w, np.zeros((len(w), pad))], 1)
+    return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
