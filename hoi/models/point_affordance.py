@@ -143,3 +143,31 @@ def patches(cloud: np.ndarray, M: int, K: int):
         nearest = np.concatenate([nearest, np.repeat(nearest[:, :1], pad, 1)], 1)
         w = np.concatenate([w, np.zeros((len(w), pad))], 1)
     return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
+
+
+def load_network(weights_path, config: dict) -> PointAffordanceNet:
+    """A trained network from its safetensors weights and its config (point_affordance's model/config.json)."""
+    from safetensors.torch import load_file
+
+    net = PointAffordanceNet(config["dim"], config["geo_depth"], config["depth"], config["heads"], config["text_dim"])
+    net.load_state_dict(load_file(str(weights_path)))
+    return net.eval()
+
+
+def affordance_map(net: PointAffordanceNet, config: dict, points: np.ndarray, normals: np.ndarray,
+                   sentence: np.ndarray, tokens: np.ndarray, token_mask: np.ndarray) -> np.ndarray:
+    """(P,) float32 probability per point that it affords what the instruction asks, for one cloud
+    (points (P, 3) in any units, normalised here; normals (P, 3)) and one instruction's embedding
+    (sentence (384,), tokens (T, 384), token_mask (T,))."""
+    xyz = normalise(points[None].astype(np.float32))[0]
+    centres, groups, nearest, weights = patches(xyz, min(config["groups"], len(xyz)),
+                                                min(config["group_size"], len(xyz)))
+
+    def one(array, dtype=None):
+        tensor = torch.from_numpy(np.array(array))[None]
+        return tensor.to(dtype) if dtype else tensor
+
+    with torch.no_grad():
+        logits = net(one(xyz), one(normals, torch.float32), one(centres), one(groups), one(nearest), one(weights),
+                     one(tokens, torch.float32), one(token_mask), one(sentence, torch.float32))
+    return torch.sigmoid(logits)[0].numpy()
