@@ -1,6 +1,6 @@
 """The point_affordance artifact: a text-conditioned per-point affordance model and its maps.
 
-    model/point_affordance.safetensors  the trained network's weights (stages/point_affordance/model.py)
+    model/point_affordance.safetensors  the trained network's weights (hoi/models/point_affordance.py)
     model/config.json                   the network's size params, so a reader can rebuild it
     maps/maps.parquet                   one row per (sample, instruction) of an action class (MAP_COLUMNS);
                                         row = row in maps.npy
