@@ -9,15 +9,18 @@ PROFILE ?= default
 SOURCE ?=
 ARGS ?=
 STAGE ?=
+MESH ?=
+INSTRUCTION ?=
 PYTHON ?= python3.11
 VENV := .venv
 GRASPLINE := $(VENV)/bin/graspline
 STAMP := $(VENV)/.installed
 # One make target per stage, named after it with dashes; added as stages land.
-STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance
+STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance \
+  grasp-model
 RUN = $(GRASPLINE) run --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
-.PHONY: help setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate
+.PHONY: help setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate grasp
 
 setup: $(STAMP) ## the virtual environment in .venv, with graspline installed editable (the default goal)
 
@@ -73,6 +76,10 @@ dag: setup ## the stages and what each reads
 
 gc: setup ## delete artifacts no profile points at and no lock names (ARGS=--dry-run)
 	$(GRASPLINE) gc $(ARGS)
+
+# Grasps for your own object: make grasp MESH=mug.obj INSTRUCTION="Hold the mug by its handle." ARGS="--n 8 --up y"
+grasp: setup ## grasps for your mesh from the trained generator (MESH=path INSTRUCTION="..." ARGS="--n 16 --scale 0.001")
+	$(GRASPLINE) grasp --mesh "$(MESH)" --instruction "$(INSTRUCTION)" --profile $(PROFILE) $(ARGS)
 
 # Fill the next round's verdicts from the sealed truth (synthetic world only; annotator "SIMULATED …").
 review-simulate: setup ## simulated verdicts for pseudo_label's next sheet (ARGS="--round K --overwrite")

@@ -80,6 +80,17 @@ def _parser() -> argparse.ArgumentParser:
                         help="CSV to write (default: simulated.csv in the artifact's reviews folder)")
     building(common(sub.add_parser(
         "ablation", help="Table 1's rows as action_affordance builds, then a table of their figures")))
+    grasp = store(sub.add_parser("grasp", help="grasps for your own mesh and instruction, from the trained generator"))
+    grasp.add_argument("--mesh", required=True, metavar="PATH", help="OBJ, STL, PLY or GLB, in metres (see --scale)")
+    grasp.add_argument("--instruction", required=True, metavar="TEXT", help='e.g. "Hold the mug by its handle."')
+    grasp.add_argument("--n", type=int, default=16, help="grasps to generate (default: 16)")
+    grasp.add_argument("--profile", default="default", help="whose artifacts to use (default: default)")
+    grasp.add_argument("--out", default=None, metavar="DIR", help="output folder (default: grasps/<mesh name>)")
+    grasp.add_argument("--up", default="z", metavar="AXIS",
+                       help="the mesh's up axis: z, y, x, or auto (a guess from its resting pose; default: z)")
+    grasp.add_argument("--scale", type=float, default=1.0, help="multiply the mesh's coordinates (mm: 0.001)")
+    grasp.add_argument("--action", default=None, metavar="CLASS",
+                       help="judge every grasp as this class (default: the classifier's class of each)")
     bench = store(sub.add_parser("bench", help="measure speed; one JSON per benchmark in bench/results/"),
                   what="the store whose built default DAG `engine` times a no-op run of; the others use temporary ones")
     bench.add_argument("names", nargs="*", metavar="NAME",
@@ -281,6 +292,17 @@ def cmd_ablation(args):
     ablation(lambda overrides: _engine(args, overrides), _overrides(args.param))
 
 
+def cmd_grasp(args):
+    from pipeline.store import Store
+    from stages.grasp_model.user import grasp
+
+    out = Path(args.out) if args.out else Path("grasps") / Path(args.mesh).stem
+    lines = grasp(Store(_store_path(args)), args.profile, Path(args.mesh), args.instruction, args.n, out,
+                  up=args.up, scale=args.scale, action=args.action, log=lambda m: print(m, file=sys.stderr))
+    print("\n".join(lines))
+    print(f"graspline grasp: wrote {out}", file=sys.stderr)
+
+
 def cmd_bench(args):
     from bench import measure
 
@@ -293,7 +315,7 @@ def cmd_bench(args):
 COMMANDS = {"run": cmd_run, "sweep": cmd_sweep, "status": cmd_status, "show": cmd_show, "verify": cmd_verify,
             "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc,
             "review-simulate": cmd_review_simulate, "review-simulate-images": cmd_review_simulate_images,
-            "ablation": cmd_ablation, "bench": cmd_bench}
+            "ablation": cmd_ablation, "bench": cmd_bench, "grasp": cmd_grasp}
 
 
 if __name__ == "__main__":

@@ -117,3 +117,33 @@ def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(inges
         assert timings["round2_resumed_from_step"] > 0
     else:
         assert timings["train_resumed_from_step"] >= 20
+
+
+def test_a_grasp_model_killed_inside_its_diffusion_phase_resumes_to_the_same_bytes(store, tmp_path):
+    """Its upstream copied from the session's build; killed once its diffusion phase has checkpointed."""
+    trial = tmp_path / "store"
+    trial.mkdir()
+    for stage in ("ingest", *STAGES):
+        shutil.copytree(store / stage, trial / stage)
+    if (store / ".cache").exists():
+        shutil.copytree(store / ".cache", trial / ".cache")
+    proc = start("run", "grasp_model", store=trial)
+    try:
+        wait_for(lambda: len(checkpoints(trial, "grasp_model", "diffusion")) >= 2 or proc.poll() is not None,
+                 timeout_s=600)
+    finally:
+        ended = proc.poll() is not None
+        if not ended:
+            kill_group(proc)
+    assert not ended, "grasp_model ended before its diffusion phase checkpointed: nothing was interrupted"
+    graspline("run", "grasp_model", store=trial)
+    folder, reference = artifact(trial, "grasp_model"), artifact(store, "grasp_model")
+    assert folder.name == reference.name
+
+    def digest(root):
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "manifest.json" and p.suffix != ".log"}
+
+    assert digest(folder) == digest(reference)
+    timings = json.loads((folder / "manifest.json").read_text())["timings"]
+    assert timings["autoencoder_resumed_from_step"] > 0 and timings["diffusion_resumed_from_step"] >= 20

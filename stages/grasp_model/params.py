@@ -1,0 +1,88 @@
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class GraspModelParams:
+    latent_dim: int = 64
+    """Hand latent z (FastGrasp: 768 for 778 MANO vertices; our hand has 29 parameters)."""
+    width: int = 256
+    """Hidden width of the encoder, decoder, denoiser and DAM MLPs."""
+    cond_dim: int = 128
+    """Width of the condition tokens f (object points with their affordance, instruction tokens)."""
+    dam_heads: int = 4
+    """Cross-attention heads of the DAM (the seed's Table 9: 1, 2, 4); 0 = no DAM, the decoder reads ĥ_z."""
+    use_map: bool = True
+    """The instruction's per-point affordance map is a channel of f (False: the ablation without it)."""
+    use_text: bool = True
+    """The instruction's tokens are in f (False: the ablation without text)."""
+    hand_points: int = 128
+    """Hand surface points the autoencoder reads and the losses compare."""
+    object_points: int = 256
+    """Object points in f and in the physics losses (an even subset of ingest's)."""
+    autoencoder_steps: int = 2000
+    """Optimiser steps of the hand autoencoder (L_recon, eqs. 24–26)."""
+    diffusion_steps: int = 2500
+    """Optimiser steps of the latent DDPM's denoiser and the condition encoder."""
+    dam_steps: int = 400
+    """Optimiser steps of the DAM (eq. 30), the rest frozen."""
+    batch_size: int = 128
+    lr: float = 3e-3
+    """Peak AdamW learning rate of every phase (5% warm-up, cosine decay to 2%)."""
+    condition_dropout: float = 0.1
+    """Share of training rows whose f is replaced by the null condition (FastGrasp declares 0.1 and
+    never applies it): trains the unconditional branch classifier-free guidance needs."""
+    dam_max_t: int = 200
+    """The DAM trains on ĥ_z (eq. 21) from timesteps below this: at inference it reads DDIM's final,
+    nearly clean estimate."""
+    rotation: str = "yaw"
+    """Training augmentation: each object turned with its grasp about +z ("yaw") or not ("none")."""
+    # Loss weights. Lengths are in cm. FastGrasp's released OakInk weights [chamfer 1, param 0.1, cmap
+    # 1000, penetr 10, consist 10] are for metres: a length term's weight is /100 in cm (cmap 1000 → 10,
+    # penetr 10 → 0.1 per point-depth; ours sums depths over 256 object points, so 0.1 stays). The
+    # chamfer term (squared length) would be /10⁴ and vanish against L_param; it keeps 1 on cm².
+    param_weight: float = 0.1
+    """λ1: MSE of the standardised hand parameters."""
+    chamfer_weight: float = 1e-4
+    """λ2: chamfer distance of the hand points, cm²."""
+    consist_weight: float = 10.0
+    """λ3 (λc = 1): the share of the data grasp's contacts the generated hand keeps, negated."""
+    cmap_weight: float = 10.0
+    """λ4: mean distance (cm) from the data grasp's contact points to the generated hand."""
+    penetr_weight: float = 0.1
+    """λ5: summed depth (cm) of object points inside the generated hand."""
+    contact_m: float = 0.005
+    """τ: an object point is in contact within this distance of the hand (the contact-ratio threshold)."""
+    ddim_steps: int = 20
+    """DDIM steps at inference (FastGrasp evaluates with 20)."""
+    guidance: float = 0.0
+    """Classifier-free guidance scale w (ε = ε_c + w (ε_c − ε_u)); chosen on val among `guidance_grid`."""
+    guidance_grid: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0)
+    """Guidance scales tried on val; the best by the val score is used on test (`guidance` < 0: none tried,
+    `guidance` itself used)."""
+    grasps_per_condition: int = 8
+    """Samples per (test object, action it affords)."""
+    refine_steps: int = 0
+    """Steps of ingest's grasp energy (hoi.grasp.energy) run on each sample after generation (0: none)."""
+    checkpoint_every: int = 500
+    """Steps between training checkpoints (weights, optimiser, RNG); a killed run resumes from the last."""
+    preview_categories: int = 13
+    """Categories with a contact sheet of generated grasps beside a data grasp."""
+    threads: int = 2
+    """torch CPU threads (0: torch's default)."""
+
+    def __post_init__(self):
+        for name in ("latent_dim", "width", "cond_dim", "hand_points", "object_points", "batch_size",
+                     "ddim_steps", "grasps_per_condition", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
+        if self.dam_heads not in (0, 1, 2, 4, 8) or (self.dam_heads and self.cond_dim % self.dam_heads):
+            raise ValueError(f"dam_heads must be 0, 1, 2, 4 or 8 and divide cond_dim ({self.cond_dim}), "
+                             f"got {self.dam_heads}")
+        if not 0 <= self.condition_dropout < 1:
+            raise ValueError(f"condition_dropout must be in [0, 1), got {self.condition_dropout}")
+        if self.rotation not in ("none", "yaw"):
+            raise ValueError(f"rotation must be none or yaw, got {self.rotation!r}")
+        if not 0 < self.dam_max_t <= 1000:
+            raise ValueError(f"dam_max_t must be in (0, 1000], got {self.dam_max_t}")

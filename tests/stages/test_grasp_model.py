@@ -1,0 +1,157 @@
+"""grasp_model's pieces on hand-built cases: the loss terms, the noise schedule and DDIM's timesteps,
+condition dropout and guidance, the DAM, the hand layer, the finger groups the judge requires."""
+import numpy as np
+import pytest
+import torch
+
+from hoi.grasp.intent import REQUIRED_GROUPS
+from hoi.hand_layers import hand_layer
+from hoi.models.grasp_generator import Condition, GeneratorConfig, GraspGenerator, NoiseSchedule
+from hoi.shadowhand import matrix_to_rot6d
+from stages.grasp_model import losses
+from stages.grasp_model.params import GraspModelParams
+
+
+@pytest.fixture(scope="module")
+def layer():
+    return hand_layer("shadowhand", 128)
+
+
+def flat_hand(layer, batch: int = 1, trans=(0.0, 0.0, 0.0)) -> torch.Tensor:
+    """Open hand, palm at `trans`, root frame = object frame: (batch, 29) parameters."""
+    q = layer.hand.reduce(layer.hand.couple(torch.zeros(batch, 24)))
+    rot6d = matrix_to_rot6d(torch.eye(3).expand(batch, 3, 3))
+    return torch.cat([torch.tensor(trans, dtype=torch.float32).expand(batch, 3), rot6d, q], 1)
+
+
+def test_a_hand_through_the_object_is_penetration_and_one_beside_it_is_not(layer):
+    hand = layer(flat_hand(layer))
+    palm = hand.points[0].mean(0)
+    through = palm + 0.01 * torch.randn(200, 3, generator=torch.Generator().manual_seed(0))   # inside the palm
+    far = palm + torch.tensor([0.5, 0.0, 0.0]) + 0.01 * torch.randn(200, 3)
+    inside = losses.penetration(layer.penetration_depth(through[None], hand))
+    outside = losses.penetration(layer.penetration_depth(far[None], hand))
+    assert inside > 0 and outside == 0
+
+
+def test_identical_hands_keep_every_contact_and_a_far_hand_keeps_none(layer):
+    hand = layer(flat_hand(layer, 2))
+    objects = hand.points[:, ::3] + 0.002          # object points touching the hand
+    d = losses.to_hand(objects, hand.points)
+    assert losses.consistency(d, d, 0.005, lambda_c=1.0).item() == pytest.approx(-1.0)
+    assert losses.consistency(d + 1.0, d, 0.005).item() == 0.0
+    # the indicator is exact in value but its gradient moves the generated hand towards contact (d down)
+    d_far = (d + 0.004).requires_grad_()
+    losses.consistency(d_far, d, 0.005).backward()
+    assert (d_far.grad >= 0).all() and (d_far.grad > 0).any()
+
+
+def test_contact_map_and_chamfer_are_zero_for_the_data_hand_and_grow_away_from_it(layer):
+    hand = layer(flat_hand(layer))
+    moved = layer(flat_hand(layer, trans=(0.02, 0.0, 0.0)))
+    objects = hand.points[:, ::4] + 0.001
+    d_gt = losses.to_hand(objects, hand.points)
+    assert losses.contact_map(d_gt, d_gt, 0.005) < 0.2               # cm
+    assert losses.contact_map(losses.to_hand(objects, moved.points), d_gt, 0.005) > 1.0
+    assert losses.chamfer(hand.points, hand.points).item() == pytest.approx(0, abs=1e-4)   # float32 rounding
+    assert losses.chamfer(hand.points, moved.points).item() > 0.5      # cm²
+
+
+def test_the_ddim_timesteps_are_the_schedules_own_integers_from_the_last_to_zero():
+    schedule = NoiseSchedule(1000, 1e-4, 0.02)
+    steps = schedule.ddim_timesteps(20)
+    assert steps[0] == 999 and steps[-1] == 0 and len(steps) == 20
+    assert all(isinstance(t, int) for t in steps) and steps == sorted(steps, reverse=True)
+    assert schedule.alpha_bar[0] == pytest.approx(1 - 1e-4) and schedule.alpha_bar[-1] < 1e-4
+
+
+def tiny_model(**config) -> GraspGenerator:
+    torch.manual_seed(0)
+    return GraspGenerator(GeneratorConfig(29, 16, latent_dim=8, width=32, cond_dim=16, **config))
+
+
+def condition(model: GraspGenerator, batch: int = 3) -> Condition:
+    g = torch.Generator().manual_seed(1)
+    return model.condition(torch.randn(batch, 10, 3, generator=g) * 0.05, torch.randn(batch, 10, 3, generator=g),
+                           torch.rand(batch, 10, generator=g), torch.randn(batch, 4, 384, generator=g),
+                           torch.ones(batch, 4, dtype=torch.bool), torch.randn(batch, 384, generator=g))
+
+
+def test_sampling_feeds_the_denoiser_the_schedules_timesteps_and_guidance_runs_both_branches():
+    model = tiny_model()
+    seen = []
+    forward = model.denoiser.forward
+
+    def spy(z_t, t, pooled):
+        seen.append((t.tolist(), pooled.clone()))
+        return forward(z_t, t, pooled)
+
+    model.denoiser.forward = spy
+    out = model.sample(condition(model), steps=5, guidance=1.0)
+    assert out.shape == (3, 29)
+    assert [ts[0] for ts, _ in seen] == model.schedule.ddim_timesteps(5) == [999, 749, 500, 250, 0]
+    null = model.denoiser.null_condition
+    assert all(torch.equal(pooled[3:], null.expand(3, -1)) for _, pooled in seen)   # ε_u: f dropped
+    seen.clear()
+    model.sample(condition(model), steps=5, guidance=0.0)
+    assert all(len(ts) == 3 for ts, _ in seen)                                        # no ε_u without guidance
+
+
+def test_condition_dropout_replaces_the_condition_by_the_learnt_null_one_at_its_rate():
+    model = tiny_model()
+    pooled = condition(model, batch=400).pooled
+    gen = torch.Generator().manual_seed(0)
+    assert torch.equal(model.denoiser.drop_condition(pooled, 0.0, gen), pooled)
+    dropped = model.denoiser.drop_condition(pooled, 0.25, gen)
+    is_null = (dropped == model.denoiser.null_condition).all(1)
+    assert 0.15 < is_null.float().mean() < 0.35
+    assert torch.equal(dropped[~is_null], pooled[~is_null])
+
+
+def test_an_untrained_dam_passes_the_estimate_through_and_no_dam_is_the_identity():
+    with_dam, without = tiny_model(dam_heads=2), tiny_model(dam_heads=0)
+    z = torch.randn(3, 8)
+    assert torch.allclose(with_dam.adjust(z, condition(with_dam)), z)
+    assert without.dam is None and torch.equal(without.adjust(z, condition(without)), z)
+
+
+def test_the_ablations_take_the_map_or_the_text_out_of_f():
+    no_map, no_text = tiny_model(use_map=False), tiny_model(use_text=False)
+    base = condition(no_map)
+    g = torch.Generator().manual_seed(1)
+    points, normals = torch.randn(3, 10, 3, generator=g) * 0.05, torch.randn(3, 10, 3, generator=g)
+    mask = torch.ones(3, 4, dtype=torch.bool)
+    other_map = no_map.condition(points, normals, torch.rand(3, 10), torch.randn(3, 4, 384), mask, torch.randn(3, 384))
+    same_text = no_map.condition(points, normals, torch.zeros(3, 10), torch.randn(3, 4, 384), mask, torch.randn(3, 384))
+    assert torch.allclose(other_map.tokens[:, :10], same_text.tokens[:, :10]) and base.tokens.shape == (3, 14, 16)
+    text_free = condition(no_text)
+    assert text_free.pad[:, 10:].all() and (text_free.pooled[:, 16:] == 0).all()
+
+
+def test_the_hand_layer_round_trips_a_pose_and_turns_with_the_world(layer):
+    rng = np.random.default_rng(0)
+    from scipy.spatial.transform import Rotation
+
+    rot = Rotation.random(random_state=1).as_matrix()
+    q = layer.hand.couple(layer.hand.sample_joints(1, torch.Generator().manual_seed(0)))[0]
+    pose = {"root_trans": rng.normal(size=3).tolist(), "root_rot": rot.reshape(-1).tolist(), "q": q.tolist()}
+    params = torch.from_numpy(layer.params_from_poses([pose]))
+    hand = layer(params)
+    assert torch.allclose(hand.rot[0].double(), torch.from_numpy(rot), atol=1e-5)
+    assert torch.allclose(hand.q[0], q.float(), atol=1e-5)
+    turn = torch.from_numpy(Rotation.from_euler("z", 40, degrees=True).as_matrix()).float()[None]
+    turned = layer(layer.rotate(params, turn))
+    assert torch.allclose(turned.points, hand.points @ turn[0].T, atol=1e-5)
+
+
+def test_the_judges_finger_groups_are_the_ones_ingest_builds_grasps_with():
+    from stages.ingest.actions import ACTION_SHAPES
+
+    assert {a: tuple(shape.groups) for a, shape in ACTION_SHAPES.items()} == \
+        {a: g for a, g in REQUIRED_GROUPS.items() if a in ACTION_SHAPES}
+
+
+def test_params_refuse_what_cannot_work():
+    for bad in ({"dam_heads": 3}, {"condition_dropout": 1.0}, {"rotation": "so3"}, {"dam_max_t": 0}):
+        with pytest.raises(ValueError):
+            GraspModelParams(**bad)
