@@ -5,11 +5,13 @@ it generated for the test objects, and their figures.
     model/config.json              its GeneratorConfig, hand model, inference settings (DDIM steps, the
                                    guidance scale chosen on val), the object points f reads
     grasps/grasps.parquet          one row per judged grasp (GRASP_COLUMNS): generated ones on the test
-                                   split in the canonical pose and in a random yaw, and the test split's
-                                   own grasps (`source` = "data") judged the same way
+                                   split in the canonical pose, in a random yaw, without the DAM and
+                                   (refine_steps > 0) refined, and the test split's own grasps
+                                   (`source` = "data") judged the same way
     grasps/params.npy              (n, param_dim) float32 hand parameters, row = `row`, object frame
     previews/<category>.png        per action of the category: a generated grasp beside a data grasp
-    metrics.json                   overall / per action / per category (test_*, test_yaw_*, test_data_*),
+    metrics.json                   overall / per action / per category (test_*, test_yaw_*, test_no_dam_*,
+                                   test_refined_*, test_data_*),
                                    the val guidance sweep (val_guidance_*), training figures
 
 Hands are in each object's own frame (ingest's), metres; the hand model is the samples' own
@@ -26,11 +28,11 @@ PARAMS = "grasps/params.npy"
 PREVIEWS = "previews"
 
 SOURCES = ("generated", "data")
-TEST_SETS = ("canonical", "yaw")
+TEST_SETS = ("canonical", "yaw", "no_dam", "refined")
 
 GRASP_COLUMNS = {
     "source": "string",              # one of SOURCES
-    "test_set": "string",            # one of TEST_SETS (data grasps: canonical)
+    "test_set": "string",            # one of TEST_SETS (data: canonical; refined: when refine_steps > 0)
     "object_id": "string", "category": "string",
     "action": "string", "label": "int16",   # the instructed class
     "instruction_id": "string", "phrasing": "string",

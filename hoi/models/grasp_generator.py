@@ -243,9 +243,11 @@ class GraspGenerator(nn.Module):
         return conditional + guidance * (conditional - unconditional)
 
     @torch.no_grad()
-    def sample(self, condition: Condition, steps: int, guidance: float, generator=None) -> torch.Tensor:
-        """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps, then the DAM and
-        the decoder: hand parameters (B, param_dim)."""
+    def sample(self, condition: Condition, steps: int, guidance: float, generator=None,
+               adjust: bool = True) -> torch.Tensor:
+        """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps, then the DAM
+        (`adjust`; False: the decoder reads DDIM's estimate, the no-DAM ablation of the same weights)
+        and the decoder: hand parameters (B, param_dim)."""
         pooled = condition.pooled
         z = torch.randn(len(pooled), self.config.latent_dim, generator=generator).to(pooled.device)
         timesteps = self.schedule.ddim_timesteps(steps)
@@ -255,4 +257,4 @@ class GraspGenerator(nn.Module):
             z0 = (z - (1 - alpha_bar[t]).sqrt() * eps) / alpha_bar[t].sqrt()
             a_prev = alpha_bar[timesteps[i + 1]] if i + 1 < len(timesteps) else torch.tensor(1.0)
             z = a_prev.sqrt() * z0 + (1 - a_prev).sqrt() * eps
-        return self.decode(self.adjust(z, condition))
+        return self.decode(self.adjust(z, condition) if adjust else z)

@@ -51,28 +51,38 @@ def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Inst
 
 def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Condition], judges: dict,
                        classifier, classifier_hand, guidance: float, yaw: bool, physics: bool,
-                       stream: str) -> tuple[list[dict], np.ndarray, dict]:
+                       stream: str, refine_steps: int = 0, energy=None,
+                       adjust: bool = True) -> tuple[list[dict], np.ndarray, dict]:
     """Per grasp a row (condition, judge's figures, classifier's class), the keypoints (n, 21, 3), and
-    timings (generation and judging seconds)."""
+    timings (generation, refinement and judging seconds). refine_steps > 0: each grasp refined on
+    ingest's grasp energy (weights `energy`) before it is judged; adjust = False: without the DAM."""
     p = ctx.params
     gen = torch.Generator().manual_seed(ctx.torch_seed("generate", stream))
     by_object: dict[int, list[Condition]] = {}
     for c in conds:
         by_object.setdefault(c.object_row, []).append(c)
-    rows, keypoints, timing = [], [], {"generate_seconds": 0.0, "judge_seconds": 0.0, "grasps": 0}
+    rows, keypoints, timing = [], [], {"generate_seconds": 0.0, "refine_seconds": 0.0, "judge_seconds": 0.0,
+                                       "grasps": 0}
+    rng = ctx.rng("refine", stream)
     progress = ctx.log.progress(len(conds), f"{stream} conditions")
     for o, mine in sorted(by_object.items()):
         turn = random_rotations(1, "yaw", gen)[0] if yaw else None
         t0 = time.perf_counter()
         condition = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition, turn)
-        params = model.sample(condition, p.ddim_steps, guidance, gen)
+        params = model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust)
         if turn is not None:
             params = layer.rotate(params, turn.T.expand(len(params), 3, 3))
         hand = layer(params)
         timing["generate_seconds"] += time.perf_counter() - t0
-        t0 = time.perf_counter()
         actions = np.repeat([c.action for c in mine], p.grasps_per_condition)
         targets = [c.target_parts for c in mine for _ in range(p.grasps_per_condition)]
+        if refine_steps:
+            t0 = time.perf_counter()
+            refined = judges[o].refine(hand.trans, hand.rot, hand.q, actions, targets, refine_steps, energy, rng)
+            params = layer.params_from_hand(refined["trans"], refined["rot"], refined["q"])
+            hand = layer(params)
+            timing["refine_seconds"] += time.perf_counter() - t0
+        t0 = time.perf_counter()
         results = judges[o].judge(hand.trans, hand.rot, hand.q, actions, targets, physics=physics)
         predicted = classify(classifier, classifier_hand, objects.points[o], hand)
         timing["judge_seconds"] += time.perf_counter() - t0

@@ -17,6 +17,8 @@ from schemas.taxonomy import HOLDING_ACTIONS, NO_GRASP
 
 APPROACH_M = 0.01        # object points this near the hand give a grasp's approach direction
 PART_HIT_SHARE = 0.5     # a grasp hits the instructed part when this share of its contacts lie on it
+TARGET_POINTS = 64       # refinement: target-part points the energy's contact term pulls towards
+OBJECT_POINTS = 256      # refinement: object points tested against the hand (as ingest's synthesis)
 
 
 @dataclass(frozen=True)
@@ -89,6 +91,22 @@ class ObjectJudge:
         finally:
             if simulator is not None:
                 simulator.close()
+
+    def refine(self, trans, rot, q, actions: np.ndarray, targets: list[np.ndarray], steps: int, weights,
+               rng: np.random.Generator) -> dict[str, torch.Tensor]:
+        """Ingest's grasp energy (hoi.grasp.energy) run for `steps` from each grasp, pulling the action's
+        finger groups onto its target part, the grasp's own joints as the prior: {trans, rot, q} of the last iterate."""
+        from hoi.grasp.energy import GraspEnergy, GraspGoal, HandPose, refine
+        from hoi.shadowhand import matrix_to_rot6d
+
+        scene, hand = self.scene, self.scene.hand
+        goal_points = np.stack([scene.points[rng.choice(np.flatnonzero(np.isin(scene.part_index, t)) if np.isin(
+            scene.part_index, t).any() else np.arange(len(scene.points)), TARGET_POINTS)] for t in targets])
+        goal = GraspGoal(torch.tensor(goal_points, dtype=torch.float32), group_mask(actions), q)
+        start = HandPose(trans, matrix_to_rot6d(rot), hand.reduce(q))
+        object_points = torch.tensor(scene.points[rng.choice(len(scene.points), OBJECT_POINTS)], dtype=torch.float32)
+        last = refine(GraspEnergy(scene, weights), start, goal, object_points, steps)[0]
+        return {k: last[k] for k in ("trans", "rot", "q")}
 
     def _approach(self, surface: np.ndarray, tree) -> np.ndarray:
         """The outward normal of the object where the hand is: the mean normal of the object points

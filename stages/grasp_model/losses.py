@@ -28,16 +28,23 @@ class LossWeights:
 
 
 def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """(B, Na, 3), (B, Nb, 3) → (B, Na, Nb) as |a|² + |b|² − 2 a·b: one batched matrix product (on CPU
-    many times faster than cdist, whose backward dominated a training step)."""
+    """(B, Na, 3), (B, Nb, 3) → (B, Na, Nb) as |a|² + |b|² − 2 a·b: one batched matrix product."""
     d2 = (a * a).sum(-1)[..., None] + (b * b).sum(-1)[:, None] - 2 * a @ b.transpose(1, 2)
     return d2.clamp_min(0)
 
 
+def nearest(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """(B, Na, 3) each point's nearest point of b, (B, Na, 3), with a gradient only through the two points:
+    the pair is found without one (the min's gradient is the chosen pair's anyway), which spares the
+    backward pass the (B, Na, Nb) matrix that dominated a training step."""
+    with torch.no_grad():
+        index = squared_distances(a, b).argmin(2)                           # (B, Na)
+    return torch.gather(b, 1, index[..., None].expand(-1, -1, 3))
+
+
 def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Eq. 25 per item: (B, Na, 3), (B, Nb, 3) metres → (B,) cm², mean squared nearest distance both ways."""
-    d2 = squared_distances(a * CM, b * CM)                                  # (B, Na, Nb)
-    return d2.amin(2).mean(1) + d2.amin(1).mean(1)
+    return (((a - nearest(a, b)) * CM) ** 2).sum(-1).mean(1) + (((b - nearest(b, a)) * CM) ** 2).sum(-1).mean(1)
 
 
 def param_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -47,7 +54,7 @@ def param_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
 
 def to_hand(object_points: torch.Tensor, hand_points: torch.Tensor) -> torch.Tensor:
     """d(p): (B, N, 3) object points, (B, H, 3) hand points → (B, N) metres to the nearest hand point."""
-    return (squared_distances(object_points, hand_points).amin(2) + 1e-12).sqrt()
+    return (object_points - nearest(object_points, hand_points)).norm(dim=-1)
 
 
 def consistency(d_pred: torch.Tensor, d_gt: torch.Tensor, tau: float, lambda_c: float = 1.0) -> torch.Tensor:

@@ -12,7 +12,8 @@ class GraspModelParams:
     cond_dim: int = 128
     """Width of the condition tokens f (object points with their affordance, instruction tokens)."""
     dam_heads: int = 4
-    """Cross-attention heads of the DAM (the seed's Table 9: 1, 2, 4); 0 = no DAM, the decoder reads ĥ_z."""
+    """Cross-attention heads of the DAM (the seed's Table 9: 1, 2, 4); 0 = no DAM, the decoder reads ĥ_z
+    (every build with a DAM also reports its test set without it: test_no_dam_*)."""
     use_map: bool = True
     """The instruction's per-point affordance map is a channel of f (False: the ablation without it)."""
     use_text: bool = True
@@ -23,7 +24,7 @@ class GraspModelParams:
     """Object points in f and in the physics losses (an even subset of ingest's)."""
     autoencoder_steps: int = 2000
     """Optimiser steps of the hand autoencoder (L_recon, eqs. 24–26)."""
-    diffusion_steps: int = 2500
+    diffusion_steps: int = 2200
     """Optimiser steps of the latent DDPM's denoiser and the condition encoder."""
     dam_steps: int = 400
     """Optimiser steps of the DAM (eq. 30), the rest frozen."""
@@ -58,7 +59,7 @@ class GraspModelParams:
     """DDIM steps at inference (FastGrasp evaluates with 20)."""
     guidance: float = 0.0
     """Classifier-free guidance scale w (ε = ε_c + w (ε_c − ε_u)); chosen on val among `guidance_grid`."""
-    guidance_grid: tuple[float, ...] = (0.0, 1.0, 2.0, 4.0)
+    guidance_grid: tuple[float, ...] = (0.0, 1.0, 2.0)
     """Guidance scales tried on val; the best by the val score is used on test (`guidance` < 0: none tried,
     `guidance` itself used)."""
     grasps_per_condition: int = 8

@@ -9,6 +9,7 @@ import time
 import numpy as np
 import torch
 
+from hoi.grasp.energy import EnergyWeights
 from hoi.grasp.judge import Limits
 from hoi.hand_layers import LEARNABLE, hand_layer
 from schemas import grasp_model as layout
@@ -59,13 +60,23 @@ def run(ctx):
     ctx.metrics.update(test_conditions=len(test), test_conditions_without_instruction=missing)
     ctx.log(f"judging {len(test)} test conditions × {p.grasps_per_condition} grasps (guidance {guidance})")
     judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in test})}
+    energy = EnergyWeights(ingest_params["contact_weight"], ingest_params["penetration_weight"],
+                           ingest_params["prior_weight"])
     tables = []
-    for test_set, yaw in (("canonical", False), ("yaw", True)):
+    # (name, random yaw, refinement steps, DAM): the no-DAM set decodes the same weights' DDIM estimate
+    test_sets = [("canonical", False, 0, True), ("yaw", True, 0, True)]
+    if model.dam is not None:
+        test_sets.append(("no_dam", False, 0, False))
+    if p.refine_steps:
+        test_sets.append(("refined", False, p.refine_steps, True))
+    for test_set, yaw, refine_steps, adjust in test_sets:
         rows, keypoints, timing = generate_and_judge(ctx, *args, test, judges, classifier, ingest_hand, guidance,
-                                                     yaw=yaw, physics=True, stream=test_set)
-        prefix = "test_" if test_set == "canonical" else "test_yaw_"
+                                                     yaw=yaw, physics=True, stream=test_set,
+                                                     refine_steps=refine_steps, energy=energy, adjust=adjust)
+        prefix = "test_" if test_set == "canonical" else f"test_{test_set}_"
         ctx.metrics.update(summarise(rows, keypoints, prefix))
         ctx.timings[f"{prefix}generate_ms_per_grasp"] = 1000 * timing["generate_seconds"] / max(timing["grasps"], 1)
+        ctx.timings[f"{prefix}refine_ms_per_grasp"] = 1000 * timing["refine_seconds"] / max(timing["grasps"], 1)
         ctx.timings[f"{prefix}judge_seconds"] = timing["judge_seconds"]
         tables += [{**r, "source": "generated", "test_set": test_set} for r in rows]
     t0 = time.perf_counter()

@@ -19,7 +19,7 @@ def test_grasp_model_judges_every_test_condition_in_both_poses_beside_the_data(s
     per_set = metrics["test_conditions"] * params["grasps_per_condition"]
     for test_set in ("canonical", "yaw"):
         assert sum(r["test_set"] == test_set for r in generated) == per_set
-    assert metrics["test_grasps"] == metrics["test_yaw_grasps"] == per_set
+    assert metrics["test_grasps"] == metrics["test_yaw_grasps"] == metrics["test_no_dam_grasps"] == per_set
     assert {r["label"] for r in rows} <= set(ACTIONS) and all(r["action"] == AFFORDANCES[r["label"]] for r in rows)
     assert all(r["semantic_correct"] == (r["predicted"] == r["label"]) for r in rows)
     assert all(not r["accepted"] or r["reason"] == "" for r in rows)
