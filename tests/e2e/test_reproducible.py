@@ -9,7 +9,7 @@ import json
 from tests.e2e.dag import artifact, graspline
 from tests.e2e.test_resume_training import STAGES as REBUILT_THERE
 
-RESUMED = ("grasp_model",)   # rebuilt after a kill in test_resume_training.py, on the session's upstream
+RESUMED = ("grasp_model", "execute")   # rebuilt after a kill in test_resume_training.py, on the session's upstream
 
 REBUILT = ("ingest", "render_views", "crowd_scores", "action_affordance", "action_segmentation")
 

@@ -147,3 +147,36 @@ def test_a_grasp_model_killed_inside_its_diffusion_phase_resumes_to_the_same_byt
     assert digest(folder) == digest(reference)
     timings = json.loads((folder / "manifest.json").read_text())["timings"]
     assert timings["autoencoder_resumed_from_step"] > 0 and timings["diffusion_resumed_from_step"] >= 20
+
+
+def test_an_execute_killed_between_its_shards_resumes_to_the_same_bytes(store, tmp_path):
+    """Its upstream copied from the session's build; killed once two objects' episodes are committed."""
+    trial = tmp_path / "store"
+    trial.mkdir()
+    for stage in ("ingest", "grasp_model"):
+        shutil.copytree(store / stage, trial / stage)
+    if (store / ".cache").exists():
+        shutil.copytree(store / ".cache", trial / ".cache")
+
+    def shards_done():
+        return list((trial / "execute").glob(".partial/*/_shards/*/*.safetensors"))
+
+    proc = start("run", "execute", store=trial)
+    try:
+        wait_for(lambda: len(shards_done()) >= 2 or proc.poll() is not None, timeout_s=600, poll_s=0.005)
+    finally:
+        ended = proc.poll() is not None
+        if not ended:
+            kill_group(proc)
+    assert not ended, "execute ended before it was killed: nothing was interrupted"
+    graspline("run", "execute", store=trial)
+    folder, reference = artifact(trial, "execute"), artifact(store, "execute")
+    assert folder.name == reference.name
+    log = (folder / "stage.log").read_text()
+    assert "resuming" in log
+
+    def digest(root):
+        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "manifest.json" and p.suffix != ".log"}
+
+    assert digest(folder) == digest(reference)

@@ -1,0 +1,35 @@
+"""execute on the tiny DAG (built once in conftest.py): every planned episode is a row, run or counted
+infeasible; the rollouts read back; the metrics say what the rows say."""
+import json
+
+import numpy as np
+import pyarrow.parquet as pq
+
+from schemas import execute as layout
+from stages.execute.rollouts import read_rollouts
+from tests.e2e.dag import artifact
+
+
+def test_execute_runs_generated_and_data_grasps_and_records_every_run_episode(store):
+    a = artifact(store, "execute")
+    rows = pq.read_table(a / layout.EPISODES_TABLE).to_pylist()
+    metrics = json.loads((a / "metrics.json").read_text())
+    assert {r["source"] for r in rows} == {"generated", "data"} and {r["policy"] for r in rows} == {"script"}
+    assert metrics["generated_episodes"] + metrics["data_episodes"] == len(rows)
+    run = [r for r in rows if r["feasible"]]
+    assert all(r["placement"] >= 0 and np.isfinite(r["mpjpe_cm"]) and np.isfinite(r["fol_cm"]) for r in run)
+    assert all(r["placement"] == -1 and not r["success"] for r in rows if not r["feasible"])
+    for source in ("generated", "data"):
+        mine = [r for r in rows if r["source"] == source and r["feasible"]]
+        if mine:
+            assert metrics[f"{source}_success"] == np.mean([r["success"] for r in mine])
+    recorded = {}
+    for shard in sorted({r["shard"] for r in rows}):
+        for record in read_rollouts(a / layout.ROLLOUTS.format(shard=shard)):
+            recorded[record.episode_id] = record
+    assert set(recorded) == {r["episode_id"] for r in run}
+    for r in run:
+        record = recorded[r["episode_id"]]
+        assert record.meta["success"] == r["success"] and record.meta["source"] == r["source"]
+        assert record.phase[0] == "approach" and record.q.shape[1] == 24
+    assert any((a / layout.PREVIEWS).glob("*.png"))
