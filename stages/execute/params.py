@@ -55,10 +55,16 @@ class ExecuteParams:
     """Pre-grasp → target palm pose, fingers open."""
     close_s: float = 0.6
     """Open → the target joints past contact (`squeeze`), palm held."""
-    preshape: float = 0.5
+    approach_collisions: bool = False
+    """The hand collides with the object on its way in. False (default): it passes through, as along a
+    planned collision-free path, and collides from the close on. Coming straight in along the palm's
+    normal, the fingers of an enclosing grasp hit the object's near side: on val data grasps, Wrap-grasp
+    succeeded 0 of 12 with collisions on the way in, 9 of 12 without."""
+    preshape: float = 0.9
     """The open hand of the pre-grasp and approach: this share of the target's finger joints (0: flat).
-    On val data grasps (holding classes), 0.5 with squeeze 0.4 held 0.86 of Handle-grasps, flat with 0.2 0.57."""
-    squeeze: float = 0.4
+    Closing from far open sweeps the fingertips over the free object and shoves it out of the grasp
+    (val, holding classes, collision-free approach: 0.5 → Wrap-grasp 5 of 12, 0.8 → 8, 0.9 → 9)."""
+    squeeze: float = 0.2
     """Close past the target: finger joints (1 + squeeze) q_target (DexGraspNet pushes its contacts 1 mm in;
     scaling each joint from the flat hand squeezes flexion and leaves a joint the grasp hardly moves)."""
     lift_m: float = 0.20

@@ -88,6 +88,7 @@ class Episode:
         self.time_s, self.frames, self.mpjpe_cm = 0.0, Frames(), float("nan")
         self._tree = cKDTree(scene.model.points)
         scene.teleport_hand(self.pregrasp, self.q_open)
+        scene.hand.set_collision_with(scene.object, params.approach_collisions)
 
     @property
     def done(self) -> bool:
@@ -139,6 +140,8 @@ class Episode:
         """One control tick: the script's command (plus a residual palm shift (3,) and joint offset (24,)),
         `steps_per_tick` physics steps, one recorded frame."""
         phase, palm, q = self.command(self.time_s + self.tick_s)
+        if phase != "approach" and not self.params.approach_collisions:
+            self.scene.hand.set_collision_with(self.scene.object, True)
         if residual is not None:
             palm = palm.copy()
             palm[:3, 3] += residual[0]
