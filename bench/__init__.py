@@ -11,7 +11,8 @@ from pathlib import Path
 
 from schemas.errors import UsageError
 
-BENCHMARKS = ("engine", "ingest", "importers", "pseudo_label", "point_affordance", "grasp_model", "image_branch")
+BENCHMARKS = ("engine", "ingest", "importers", "pseudo_label", "point_affordance", "grasp_model", "execute",
+              "image_branch")
 RESULTS = Path(__file__).with_name("results")
 
 

@@ -80,6 +80,13 @@ class ExecuteParams:
     """... while the object moves less than this from its rest pose."""
     record_hz: float = 30.0
     """Frames per second written to the rollouts (MCAP) and checked for contacts."""
+    policy_timesteps: int = 10000
+    """PPO's budget of env steps (ticks) for the learned residual policy (0: the script alone); 10000 is what
+    the 10-minute budget of the stage leaves it (~40 iterations of 2 episodes)."""
+    policy_envs: int = 2
+    """PPO's environments, each a SubprocVecEnv worker with its own PyBullet."""
+    policy_val_episodes: int = 30
+    """Val grasps (ingest's val split) the script and the policy both run, to compare them."""
     shard_objects: int = 1
     """Test objects per shard (one MCAP file each)."""
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict
+from pathlib import Path
 
 import numpy as np
 
@@ -29,28 +30,86 @@ def run(ctx):
                              f"is the ShadowHand (a MANO grasp is retargeted first: hoi/retarget.py)")
     grasps = pq.read_table(grasp_model / grasp_layout.GRASPS_TABLE).to_pylist()
     specs = plan_episodes(grasps, p.episodes_per_condition, ctx.seed, ctx.stage)
-    objects = sorted({s.object_id for s in specs})
-    items = [{"object_id": o, "episodes": [asdict(s) for s in specs if s.object_id == o]} for o in objects]
-    ctx.log(f"{len(specs)} episodes on {len(objects)} test objects "
+    ctx.log(f"{len(specs)} episodes on {len({s.object_id for s in specs})} test objects "
             f"({sum(s.source == 'generated' for s in specs)} generated, {sum(s.source == 'data' for s in specs)} data)")
-    results = ctx.map(execute_objects, items, shard_size=p.shard_objects, name="objects", unit="objects")
+    rows = execute(ctx, by_object(specs), "objects", "script")
+    write_previews(ctx, rows)
+    ctx.metrics.update(summarise(rows))
+    if p.policy_timesteps > 0:
+        rows += learned_policy(ctx, [s for s in specs if s.source == "generated"])
+    _write_table(ctx.out / layout.EPISODES_TABLE, [{k: v for k, v in r.items() if k != "strip"} for r in rows])
+    scripted = [r for r in rows if r["policy"] == "script"]
+    success = {source: ctx.metrics.get(f"{source}_success", float("nan")) for source in ("generated", "data")}
+    ctx.log(f"{len(scripted)} scripted episodes, {sum(not r['feasible'] for r in scripted)} infeasible on a table; "
+            f"success: generated {success['generated']:.3f}, data {success['data']:.3f}")
+
+
+def by_object(specs: list[EpisodeSpec], weights: str = "") -> list[dict]:
+    objects = sorted({s.object_id for s in specs})
+    return [{"object_id": o, "episodes": [asdict(s) for s in specs if s.object_id == o], "weights": weights}
+            for o in objects]
+
+
+def execute(ctx, items: list[dict], name: str, policy: str) -> list[dict]:
+    """Run the items' episodes in shards; write each shard's MCAP file; the rows (with their strips)."""
+    results = ctx.map(execute_objects, items, shard_size=ctx.params.shard_objects, name=name, unit="objects")
+    return shard_rows(ctx, results, policy)
+
+
+def shard_rows(ctx, results: list[dict], policy: str) -> list[dict]:
+    """Write each shard's MCAP file; the shards' rows, with their strips."""
     rows = []
     for shard, result in enumerate(results):
-        path = ctx.out / layout.ROLLOUTS.format(shard=shard)
+        path = ctx.out / layout.ROLLOUTS.format(policy=policy, shard=shard)
         path.parent.mkdir(parents=True, exist_ok=True)
         path.write_bytes(result["rollouts"].tobytes())
-        rows += [row | {"shard": shard} for row in result["episodes"]]
-    _write_table(ctx.out / layout.EPISODES_TABLE, rows)
-    write_previews(ctx, rows, results)
-    ctx.metrics.update(summarise(rows))
-    run_rows = [r for r in rows if r["feasible"]]
-    success = {source: ctx.metrics.get(f"{source}_success", float("nan")) for source in ("generated", "data")}
-    ctx.log(f"{len(rows)} episodes, {len(rows) - len(run_rows)} infeasible on a table; success: generated "
-            f"{success['generated']:.3f}, data {success['data']:.3f}")
+        strips = dict(zip(result["strip_ids"], result["strips"]))
+        rows += [row | {"shard": shard, "strip": strips.get(row["episode_id"])} for row in result["episodes"]]
+    return rows
+
+
+def learned_policy(ctx, generated: list[EpisodeSpec]) -> list[dict]:
+    """PPO on the train split's grasps (checkpointed), the script and the policy side by side on val grasps,
+    then the policy on the generated test grasps; the policy's rows."""
+    from hoi.hand_layers import hand_layer
+    from stages.execute import params as constants
+    from stages.execute.policy import ingest_tasks, train_policy
+
+    p, ingest = ctx.params, ctx.upstream["ingest"].path
+    layer = hand_layer("shadowhand", constants.HAND_POINTS)
+    tasks = ingest_tasks(ingest, "train", layer)
+    ctx.log(f"policy: PPO on {len(tasks)} train grasps a table allows, {p.policy_timesteps} timesteps, "
+            f"{p.policy_envs} envs")
+    weights = train_policy(tasks, p.policy_timesteps, p.policy_envs, ctx.seed, ctx.out / "_checkpoints" / "policy",
+                           ctx.log, params=p)
+    path = ctx.out / layout.POLICY_WEIGHTS
+    path.parent.mkdir(parents=True, exist_ok=True)
+    weights.save(path)
+    ctx.metrics.update(weights.figures.metrics())
+    val = ingest_tasks(ingest, "val", layer)
+    pick = np.sort(ctx.rng("val").permutation(len(val))[:p.policy_val_episodes])
+    val_items = [{"task": val[i], "weights": str(path)} for i in pick]
+    # one map for both (each map starts its worker processes): val comparisons first, then the test objects
+    results = ctx.map(run_policy_items, val_items + by_object(generated, str(path)), shard_size=1, name="policy",
+                      unit="items")
+    compared, tested = results[:len(val_items)], results[len(val_items):]
+    for policy in ("script", "ppo"):
+        ctx.metrics[f"val_{policy}_success"] = float(np.mean([c[f"{policy}_success"] for c in compared]))
+    ctx.metrics["val_episodes"] = float(len(compared))
+    rows = shard_rows(ctx, tested, "ppo")
+    ctx.metrics.update({f"ppo_{k}": v for k, v in summarise(rows).items()})
+    return rows
+
+
+def run_policy_items(shard) -> dict:
+    """Shard function: a val comparison or a test object's generated episodes, by the learned policy."""
+    return compare_on_val(shard) if "task" in shard.items[0] else execute_objects(shard)
 
 
 def execute_objects(shard) -> dict:
-    """Shard function: every episode of the shard's objects, scripted; their rows, MCAP bytes and strips."""
+    """Shard function: every episode of the shard's objects, each in a fresh scene (PyBullet warm-starts
+    its contacts from a scene's history), by the script or, with `weights`, the learned policy; their
+    rows, MCAP bytes and (script) preview strips."""
     import pyarrow.parquet as pq
     import torch
 
@@ -58,60 +117,99 @@ def execute_objects(shard) -> dict:
     from stages.execute import params as constants
     from stages.execute.episodes import load_object, targets
     from stages.execute.rollouts import encode_rollouts
-    from stages.execute.scene import TableScene, feasible_placement, stable_placements
+    from stages.execute.scene import feasible_placement, stable_placements
 
     torch.set_num_threads(1)
     ingest = shard.upstream["ingest"]
     params_table = np.load(shard.upstream["grasp_model"] / grasp_layout.PARAMS, mmap_mode="r")
     objects = {o["object_id"]: o for o in pq.read_table(ingest / ingest_layout.OBJECTS_TABLE).to_pylist()}
     layer = hand_layer("shadowhand", constants.HAND_POINTS)
+    policy = _load_policy(shard.items[0]["weights"])
     rows, records, strips = [], [], []
     for item in shard.items:
         specs = [EpisodeSpec(**e) for e in item["episodes"]]
         object_row = objects[item["object_id"]]
         model = load_object(ingest, object_row)
-        scene = TableScene(layer.hand, model)
-        try:
-            placements = stable_placements(model.mesh, constants.STABLE_POSES)
-            goals = targets(layer, np.asarray(params_table[[s.grasp_row for s in specs]]), specs, object_row)
-            for spec, target in zip(specs, goals):
-                placement = feasible_placement(placements, target.hand_points, constants.TABLE_PENETRATION_M)
-                if placement is None:
-                    rows.append(_row(spec, None, -1))
-                    continue
-                outcome, record, strip = run_episode(scene, target, placements[placement], shard.params, spec)
-                rows.append(_row(spec, outcome, placement))
-                records.append(record)
-                strips.append(strip)
-        finally:
-            scene.close()
+        placements = stable_placements(model.mesh, constants.STABLE_POSES)
+        goals = targets(layer, np.asarray(params_table[[s.grasp_row for s in specs]]), specs, object_row)
+        for spec, target in zip(specs, goals):
+            placement = feasible_placement(placements, target.hand_points, constants.TABLE_PENETRATION_M)
+            if placement is None:
+                rows.append(_row(spec, None, -1, policy))
+                continue
+            outcome, record, strip = run_episode(layer.hand, model, target, placements[placement], shard.params,
+                                                 spec, policy)
+            rows.append(_row(spec, outcome, placement, policy))
+            records.append(record)
+            strips += [strip] if strip is not None else []
     return {"episodes": rows, "rollouts": np.frombuffer(encode_rollouts(records), dtype=np.uint8),
             "strips": np.stack(strips) if strips else np.zeros((0, STRIP_PX, STRIP_PX * len(STRIP_FRAMES), 3), "u1"),
-            "strip_ids": [r["episode_id"] for r in rows if r["feasible"]]}
+            "strip_ids": [r["episode_id"] for r in rows if r["feasible"]] if strips else []}
 
 
-def run_episode(scene, target, placement, params, spec: EpisodeSpec):
-    """One scripted episode: its Outcome, its EpisodeRecord, and a strip of STRIP_FRAMES pictures."""
+def _load_policy(weights: str):
+    if not weights:
+        return None
+    from stages.execute.policy import PolicyWeights, ResidualPolicy
+
+    return ResidualPolicy.from_weights(PolicyWeights.load(weights))
+
+
+def run_episode(hand, model, target, placement, params, spec: EpisodeSpec, policy=None):
+    """One episode in a fresh scene: its Outcome, its EpisodeRecord, and (scripted) a strip of STRIP_FRAMES
+    pictures."""
+    from stages.execute.policy import run_policy_episode
+    from stages.execute.scene import TableScene
     from stages.execute.script import Episode
 
-    episode = Episode(scene, target, placement, params)
-    pictures = []
-    while not episode.done:
-        phase_before = episode.command(episode.time_s + episode.tick_s)[0]
-        episode.tick()
-        phase_after = episode.command(episode.time_s + episode.tick_s)[0]
-        if phase_before != phase_after and phase_before in STRIP_FRAMES:
+    scene = TableScene(hand, model)
+    try:
+        if policy is not None:
+            outcome, episode = run_policy_episode(scene, target, placement, params, policy)
+            strip = None
+        else:
+            episode, pictures = Episode(scene, target, placement, params), []
+            while not episode.done:
+                phase_before = episode.command(episode.time_s + episode.tick_s)[0]
+                episode.tick()
+                if phase_before != episode.command(episode.time_s + episode.tick_s)[0] and phase_before in STRIP_FRAMES:
+                    pictures.append(scene.render(STRIP_PX))
             pictures.append(scene.render(STRIP_PX))
-    pictures.append(scene.render(STRIP_PX))
-    outcome = episode.outcome()
-    meta = asdict(spec) | {"policy": "script", "success": outcome.success}
-    return outcome, episode.record(meta), np.concatenate(pictures[-len(STRIP_FRAMES):], axis=1)
+            outcome, strip = episode.outcome(), np.concatenate(pictures[-len(STRIP_FRAMES):], axis=1)
+    finally:
+        scene.close()
+    meta = asdict(spec) | {"policy": "ppo" if policy is not None else "script", "success": outcome.success}
+    return outcome, episode.record(meta), strip
 
 
-def _row(spec: EpisodeSpec, outcome, placement: int) -> dict:
+def compare_on_val(shard) -> dict:
+    """Shard function: one val grasp by the script and by the learned policy, each in a fresh scene."""
+    import torch
+
+    from hoi.hand_layers import hand_layer
+    from stages.execute import params as constants
+    from stages.execute.episodes import load_object, targets
+    from stages.execute.scene import stable_placements
+
+    torch.set_num_threads(1)
+    item = shard.items[0]
+    task, policy = item["task"], _load_policy(item["weights"])
+    layer = hand_layer("shadowhand", constants.HAND_POINTS)
+    model = load_object(Path(task.ingest), task.object_row)
+    target = targets(layer, np.array([task.hand_params], dtype=np.float32), [task.spec], task.object_row)[0]
+    placement = stable_placements(model.mesh, constants.STABLE_POSES)[task.placement]
+    out = {}
+    for name, chosen in (("script", None), ("ppo", policy)):
+        outcome, _, _ = run_episode(layer.hand, model, target, placement, shard.params, task.spec, chosen)
+        out[f"{name}_success"] = bool(outcome.success)
+    return out
+
+
+def _row(spec: EpisodeSpec, outcome, placement: int, policy) -> dict:
     nan = float("nan")
     return {"episode_id": spec.episode_id, "object_id": spec.object_id, "category": spec.category,
-            "action": spec.action, "source": spec.source, "policy": "script", "grasp_row": spec.grasp_row,
+            "action": spec.action, "source": spec.source, "policy": "script" if policy is None else "ppo",
+            "grasp_row": spec.grasp_row,
             "feasible": outcome is not None, "placement": placement,
             "success": bool(outcome and outcome.success),
             "lifted_m": outcome.lifted_m if outcome else nan,
@@ -148,23 +246,22 @@ def _put(out: dict, scope: str, rows: list[dict]) -> None:
             out[f"{scope}_{name}_mean"] = float(np.nanmean(values))
 
 
-def write_previews(ctx, rows: list[dict], results: list[dict]) -> None:
-    """Per action: up to 3 successful and 3 failed episodes, generated first, as frame strips."""
+def write_previews(ctx, rows: list[dict]) -> None:
+    """Per action: up to 3 successful and 3 failed scripted episodes, generated first, as frame strips."""
     from PIL import Image
 
     from hoi.render import contact_sheet
 
-    strips = {i: s for r in results for i, s in zip(r["strip_ids"], r["strips"])}
     folder = ctx.out / layout.PREVIEWS
     folder.mkdir(parents=True, exist_ok=True)
     for action in sorted({r["action"] for r in rows}):
         chosen = []
         for success in (True, False):
-            pool = [r for r in rows if r["action"] == action and r["feasible"] and r["success"] == success]
+            pool = [r for r in rows if r["action"] == action and r["strip"] is not None and r["success"] == success]
             chosen += sorted(pool, key=lambda r: (r["source"] != "generated", r["episode_id"]))[:3]
         if chosen:
             labels = [f"{'ok' if r['success'] else 'fail'} {r['source']} {r['object_id']}" for r in chosen]
-            sheet = contact_sheet([strips[r["episode_id"]] for r in chosen], labels, columns=1)
+            sheet = contact_sheet([r["strip"] for r in chosen], labels, columns=1)
             Image.fromarray(sheet).save(folder / f"{action}.png")
 
 

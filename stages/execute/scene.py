@@ -103,6 +103,8 @@ class TableScene:
             p.setCollisionFilterPair(self.hand.body, self.table, self.hand.link_ids[hand.link_names.index(name)], -1, 0,
                                      physicsClientId=self.client)
         self._link_of = {pid: i for i, pid in enumerate(self.hand.link_ids)}
+        self._palm_link = self.hand.link_ids[hand.tree.root]
+        self._palm_in_base: dict[tuple, np.ndarray] = {}   # by wrist joint angles: the palm seen from the forearm
         self._wrist = self._wrist_constraint()
 
     def close(self) -> None:
@@ -166,11 +168,25 @@ class TableScene:
 
     def drive(self, palm_pose: np.ndarray, q: np.ndarray) -> None:
         """Pull the palm towards `palm_pose` (through the forearm) and the joints towards `q` (24,)."""
-        base = self.hand.base_pose(palm_pose, q)
+        base = palm_pose @ np.linalg.inv(self._palm_from_base(q))
         p.changeConstraint(self._wrist, jointChildPivot=base[:3, 3].tolist(),
                            jointChildFrameOrientation=_quat(base[:3, :3]), maxForce=constants.WRIST_MAX_FORCE_N,
                            physicsClientId=self.client)
         self.hand.set_targets(q)
+
+    def _palm_from_base(self, q: np.ndarray) -> np.ndarray:
+        """(4, 4) the palm in the forearm's frame: the two wrist joints alone place it (the torch FK once
+        per wrist angle pair; an episode keeps one)."""
+        wrist = tuple(np.asarray(q[:2], dtype=float).tolist())
+        if wrist not in self._palm_in_base:
+            self._palm_in_base[wrist] = np.linalg.inv(self.hand.base_pose(np.eye(4), np.asarray(q, dtype=float)))
+        return self._palm_in_base[wrist]
+
+    def palm_pose(self) -> np.ndarray:
+        """(4, 4) the palm link's world pose."""
+        state = p.getLinkState(self.hand.body, self._palm_link, computeForwardKinematics=True,
+                               physicsClientId=self.client)
+        return _pose(state[4], state[5])
 
     def step(self, steps: int) -> None:
         for _ in range(steps):

@@ -89,6 +89,7 @@ class Episode:
         self._tree = cKDTree(scene.model.points)
         scene.teleport_hand(self.pregrasp, self.q_open)
         scene.hand.set_collision_with(scene.object, params.approach_collisions)
+        self._colliding = params.approach_collisions
 
     @property
     def done(self) -> bool:
@@ -140,8 +141,9 @@ class Episode:
         """One control tick: the script's command (plus a residual palm shift (3,) and joint offset (24,)),
         `steps_per_tick` physics steps, one recorded frame."""
         phase, palm, q = self.command(self.time_s + self.tick_s)
-        if phase != "approach" and not self.params.approach_collisions:
+        if phase != "approach" and not self._colliding:
             self.scene.hand.set_collision_with(self.scene.object, True)
+            self._colliding = True
         if residual is not None:
             palm = palm.copy()
             palm[:3, 3] += residual[0]
@@ -163,7 +165,7 @@ class Episode:
         f.q.append(q)
         f.target.append(np.asarray(target, dtype=float))
         f.effort.append(effort)
-        f.palm.append(_pose7(self.scene.hand.palm_pose()))
+        f.palm.append(_pose7(self.scene.palm_pose()))
         f.object.append(_pose7(object_pose))
         f.contacts.append(contacts)
         f.on_part.append(self._on_part(contacts, object_pose))
@@ -179,7 +181,7 @@ class Episode:
     def keypoint_error_cm(self) -> float:
         """Mean distance of the 21 keypoints, achieved vs target, in the object's current frame, cm."""
         q, _ = self.scene.joint_state()
-        world = palm_keypoints(self.scene.hand.hand, self.scene.hand.palm_pose(), q)
+        world = palm_keypoints(self.scene.hand.hand, self.scene.palm_pose(), q)
         pose = self.scene.object_pose()
         local = (world - pose[:3, 3]) @ pose[:3, :3]
         return 100 * float(np.linalg.norm(local - self.target.keypoints, axis=1).mean())
