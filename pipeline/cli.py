@@ -94,8 +94,8 @@ def _parser() -> argparse.ArgumentParser:
     bench = store(sub.add_parser("bench", help="measure speed; one JSON per benchmark in bench/results/"),
                   what="the store whose built default DAG `engine` times a no-op run of; the others use temporary ones")
     bench.add_argument("names", nargs="*", metavar="NAME",
-                       help="engine, ingest, importers, pseudo_label, point_affordance, grasp_model, image_branch "
-                            "(default: all)")
+                       help="engine, ingest, importers, pseudo_label, point_affordance, grasp_model, execute, "
+                            "image_branch (default: all)")
     return p
 
 

@@ -545,8 +545,9 @@ def _write(path: Path, tensors: dict, meta: dict) -> None:
 
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.tmp")
-    save_file(tensors, str(tmp), metadata={"format": FORMAT, "version": FORMAT_VERSION,
-                                           "meta": json.dumps(meta, sort_keys=True)})
+    # one metadata entry: safetensors writes its metadata map in an order that changes from process to process
+    header = {"format": FORMAT, "version": FORMAT_VERSION, **meta}
+    save_file(tensors, str(tmp), metadata={"meta": json.dumps(header, sort_keys=True)})
     os.replace(tmp, path)
 
 
@@ -557,13 +558,17 @@ def _read(path: Path, kind: str) -> tuple[dict, dict]:
 
     try:
         with safe_open(str(path), "pt") as f:
-            header, tensors = f.metadata() or {}, {k: f.get_tensor(k) for k in f.keys()}
+            stored, tensors = f.metadata() or {}, {k: f.get_tensor(k) for k in f.keys()}
     except (OSError, SafetensorError) as e:
         raise PolicyFileError(f"{path}: not a readable safetensors file ({e})") from None
-    if header.get("format") != FORMAT or header.get("version") != FORMAT_VERSION:
-        raise PolicyFileError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} file (format {header.get('format')!r}, "
-                              f"version {header.get('version')!r})")
-    meta = json.loads(header.get("meta", "{}"))
+    try:
+        meta = json.loads(stored.get("meta", "{}"))
+    except json.JSONDecodeError as e:
+        raise PolicyFileError(f"{path}: its metadata is not JSON ({e})") from None
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("version") != FORMAT_VERSION:
+        found = meta if isinstance(meta, dict) else {}
+        raise PolicyFileError(f"{path}: not a {FORMAT} v{FORMAT_VERSION} file (format {found.get('format')!r}, "
+                              f"version {found.get('version')!r})")
     if meta.get("kind") != kind:
         raise PolicyFileError(f"{path}: holds policy {meta.get('kind')!r}, expected {kind!r}")
     for name, tensor in tensors.items():
