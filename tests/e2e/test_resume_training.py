@@ -119,31 +119,37 @@ def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(inges
         assert timings["train_resumed_from_step"] >= 20
 
 
-def test_a_grasp_model_killed_inside_its_diffusion_phase_resumes_to_the_same_bytes(store, tmp_path):
-    """Its upstream copied from the session's build; killed once its diffusion phase has checkpointed."""
+def killed_and_resumed(store: Path, tmp_path: Path, stage: str, upstream: tuple, interrupted) -> tuple[Path, Path]:
+    """`stage` built on a copy of the session's upstream, killed once `interrupted(trial store)` holds, and run
+    again: its artifact and the session's."""
     trial = tmp_path / "store"
     trial.mkdir()
-    for stage in ("ingest", *STAGES):
-        shutil.copytree(store / stage, trial / stage)
+    for name in upstream:
+        shutil.copytree(store / name, trial / name)
     if (store / ".cache").exists():
         shutil.copytree(store / ".cache", trial / ".cache")
-    proc = start("run", "grasp_model", store=trial)
+    proc = start("run", stage, store=trial)
     try:
-        wait_for(lambda: len(checkpoints(trial, "grasp_model", "diffusion")) >= 2 or proc.poll() is not None,
-                 timeout_s=600)
+        wait_for(lambda: interrupted(trial) or proc.poll() is not None, timeout_s=600, poll_s=0.005)
     finally:
         ended = proc.poll() is not None
         if not ended:
             kill_group(proc)
-    assert not ended, "grasp_model ended before its diffusion phase checkpointed: nothing was interrupted"
-    graspline("run", "grasp_model", store=trial)
-    folder, reference = artifact(trial, "grasp_model"), artifact(store, "grasp_model")
+    assert not ended, f"{stage} ended before it was killed: nothing was interrupted"
+    graspline("run", stage, store=trial)
+    return artifact(trial, stage), artifact(store, stage)
+
+
+def digest(root: Path) -> dict[str, str]:
+    return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(root.rglob("*")) if p.is_file() and p.name != "manifest.json" and p.suffix != ".log"}
+
+
+def test_a_grasp_model_killed_inside_its_diffusion_phase_resumes_to_the_same_bytes(store, tmp_path):
+    """Its upstream copied from the session's build; killed once its diffusion phase has checkpointed."""
+    folder, reference = killed_and_resumed(store, tmp_path, "grasp_model", ("ingest", *STAGES),
+                                           lambda trial: len(checkpoints(trial, "grasp_model", "diffusion")) >= 2)
     assert folder.name == reference.name
-
-    def digest(root):
-        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "manifest.json" and p.suffix != ".log"}
-
     assert digest(folder) == digest(reference)
     timings = json.loads((folder / "manifest.json").read_text())["timings"]
     assert timings["autoencoder_resumed_from_step"] > 0 and timings["diffusion_resumed_from_step"] >= 20
@@ -151,32 +157,8 @@ def test_a_grasp_model_killed_inside_its_diffusion_phase_resumes_to_the_same_byt
 
 def test_an_execute_killed_between_its_shards_resumes_to_the_same_bytes(store, tmp_path):
     """Its upstream copied from the session's build; killed once two objects' episodes are committed."""
-    trial = tmp_path / "store"
-    trial.mkdir()
-    for stage in ("ingest", "grasp_model"):
-        shutil.copytree(store / stage, trial / stage)
-    if (store / ".cache").exists():
-        shutil.copytree(store / ".cache", trial / ".cache")
-
-    def shards_done():
-        return list((trial / "execute").glob(".partial/*/_shards/*/*.safetensors"))
-
-    proc = start("run", "execute", store=trial)
-    try:
-        wait_for(lambda: len(shards_done()) >= 2 or proc.poll() is not None, timeout_s=600, poll_s=0.005)
-    finally:
-        ended = proc.poll() is not None
-        if not ended:
-            kill_group(proc)
-    assert not ended, "execute ended before it was killed: nothing was interrupted"
-    graspline("run", "execute", store=trial)
-    folder, reference = artifact(trial, "execute"), artifact(store, "execute")
-    assert folder.name == reference.name
-    log = (folder / "stage.log").read_text()
-    assert "resuming" in log
-
-    def digest(root):
-        return {p.relative_to(root).as_posix(): hashlib.sha256(p.read_bytes()).hexdigest()
-                for p in sorted(root.rglob("*")) if p.is_file() and p.name != "manifest.json" and p.suffix != ".log"}
-
+    folder, reference = killed_and_resumed(
+        store, tmp_path, "execute", ("ingest", "grasp_model"),
+        lambda trial: len(list((trial / "execute").glob(".partial/*/_shards/*/*.safetensors"))) >= 2)
+    assert folder.name == reference.name and "resuming" in (folder / "stage.log").read_text()
     assert digest(folder) == digest(reference)
