@@ -1,6 +1,7 @@
-"""execute throughput: scripted episodes per second with 1 and 2 shard workers (tiny profile, fresh store;
-its upstream is built first and not timed). Each episode is ~4 s of simulated time at 240 Hz, recorded at
-30 Hz to MCAP, with a 3-frame preview strip."""
+"""execute throughput: scripted episodes per second with 1 and 2 shard workers (tiny profile without the
+learned policy, fresh store; its upstream is built first and not timed). A tiny episode is 1.8–2.3 s of
+simulated time at 240 Hz (the default's 3.2–4.2 s), each in a fresh scene, recorded at 30 Hz to MCAP, with
+a 3-frame preview strip; the times include starting the shard workers."""
 from __future__ import annotations
 
 import json
@@ -24,7 +25,8 @@ def run() -> dict:
         for workers in (1, 2):
             shutil.rmtree(Path(tmp) / "execute", ignore_errors=True)
             t0 = time.perf_counter()
-            Engine(load_dag(), store, "tiny", workers=workers).run(["execute"], report=lambda line: None)
+            Engine(load_dag(), store, "tiny", overrides={"execute": {"policy_timesteps": "0"}},
+                   workers=workers).run(["execute"], report=lambda line: None)
             seconds = time.perf_counter() - t0
             metrics = json.loads((store.artifact_dir("execute", store.current("execute")["tiny"]) / "metrics.json")
                                  .read_text())
