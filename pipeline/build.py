@@ -128,7 +128,7 @@ def _build(spec: BuildSpec, store: Store, log: Logger) -> float:
 
     ctx = Context(spec.stage, spec.key, spec.params, spec.seed, out, upstream,
                   {n: Path(p) for n, p in spec.input_paths.items()},
-                  make_executor(spec.executor, spec.workers, spec.ray_address), log)
+                  make_executor(spec.executor, spec.workers, spec.ray_address), log, spec.profile)
     started = time.time()
     t0 = time.perf_counter()
     _run_stage(spec, ctx, log, out)

@@ -55,6 +55,8 @@ def _parser() -> argparse.ArgumentParser:
                         help=f"compare every stage's key and bytes with {LOCK_FILE}")
     show = common(sub.add_parser("show", help="the current artifact's manifest as JSON"))
     show.add_argument("stage")
+    path = common(sub.add_parser("path", help="where a stage's artifact for the current code is (report: its page)"))
+    path.add_argument("stage")
     common(sub.add_parser("verify", help="re-hash every file of the current artifacts"))
     common(sub.add_parser("lock", help=f"write every stage's key and artifact digest to {LOCK_FILE}"))
     common(sub.add_parser("dag", help="the stages and what each reads"))
@@ -194,6 +196,19 @@ def cmd_show(args):
     print(json.dumps(engine.store.current_artifact(args.stage, engine.profile).manifest, indent=1, sort_keys=True))
 
 
+def cmd_path(args):
+    """The artifact the code and profile plan now, when it is built (a stale one is not the answer)."""
+    engine = _engine(args)
+    key = engine.plan(args.stage).key
+    if engine.store.problem(args.stage, key) is not None:
+        raise GrasplineError(f"{args.stage} is not built for the current code and profile {args.profile!r} "
+                             f"(key {key}); run `graspline run {args.stage} --profile {args.profile}`")
+    folder = engine.store.artifact_dir(args.stage, key).resolve()
+    page = folder / "index.html"
+    print(page if page.is_file() else folder)
+    engine.save_caches()
+
+
 def cmd_verify(args):
     engine = _engine(args)
     bad = checked = 0
@@ -313,8 +328,8 @@ def cmd_bench(args):
     measure(args.names)
 
 
-COMMANDS = {"run": cmd_run, "sweep": cmd_sweep, "status": cmd_status, "show": cmd_show, "verify": cmd_verify,
-            "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc,
+COMMANDS = {"run": cmd_run, "sweep": cmd_sweep, "status": cmd_status, "show": cmd_show, "path": cmd_path,
+            "verify": cmd_verify, "lock": cmd_lock, "dag": cmd_dag, "log": cmd_log, "gc": cmd_gc,
             "review-simulate": cmd_review_simulate, "review-simulate-images": cmd_review_simulate_images,
             "ablation": cmd_ablation, "bench": cmd_bench, "grasp": cmd_grasp}
 

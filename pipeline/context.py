@@ -18,11 +18,14 @@ class Context:
     metrics: a flat dict of numbers, written to metrics.json; units in key names. Only what the
       result is: the same whether or not the run was killed and resumed.
     timings: facts of this run (seconds, per-item times, the step a training resumed from), written
-      to the manifest's "timings", never to an artifact file: they differ from run to run.
+      to the manifest's "timings", never to an artifact file: they differ from run to run (a stage
+      whose files hold such facts names them in its declaration's `run_facts`).
+    profile: the profile being built (a fact of the run: the key does not hold it).
     """
 
     def __init__(self, stage: str, key: str, params, seed: int, out: Path,
-                 upstream: dict[str, Artifact], inputs: dict[str, Path], executor, log: Logger):
+                 upstream: dict[str, Artifact], inputs: dict[str, Path], executor, log: Logger,
+                 profile: str = ""):
         self.stage = stage
         self.key = key
         self.params = params
@@ -32,6 +35,7 @@ class Context:
         self.inputs = inputs
         self.executor = executor
         self.log = log
+        self.profile = profile
         self.metrics: dict[str, float] = {}
         self.timings: dict[str, float] = {}
 

@@ -18,10 +18,11 @@ LOCK_FILE = "graspline.lock"
 UNDIGESTED = ("stage.log",)   # files whose bytes hold times, not results
 
 
-def artifact_digest(manifest: dict) -> str:
-    """sha256 over the manifest's (file, sha256) list, less the log: the artifact's bytes in one hash."""
+def artifact_digest(manifest: dict, run_facts: tuple[str, ...] = ()) -> str:
+    """sha256 over the manifest's (file, sha256) list, less the log and the stage's `run_facts`: the
+    artifact's result bytes in one hash."""
     lines = [f"{path}\0{entry['sha256']}\n" for path, entry in sorted(manifest["files"].items())
-             if path.split("/")[-1] not in UNDIGESTED]
+             if path.split("/")[-1] not in UNDIGESTED and path not in run_facts]
     return hashlib.sha256("".join(lines).encode()).hexdigest()[:32]
 
 
@@ -42,7 +43,7 @@ def entries(engine) -> dict[str, dict]:
         entry = {"key": key}
         manifest = _manifest(engine, name, key)
         if manifest is not None:
-            entry["digest"] = artifact_digest(manifest)
+            entry["digest"] = artifact_digest(manifest, engine.dag.stages[name].run_facts)
             entry["cpu_model"] = manifest.get("host", {}).get("cpu_model", "unknown")
         out[name] = entry
     return out
@@ -54,26 +55,32 @@ def compare(engine, locked: dict[str, dict], cpu_now: str) -> list[tuple[str, bo
     for name in engine.dag.stages:
         plan = engine.plan(name)
         entry = locked.get(name)
-        if entry is None:
-            rows.append((name, False, f"not in {LOCK_FILE} (key {plan.key})"))
-            continue
-        if entry["key"] != plan.key:
+        if entry is not None and entry["key"] != plan.key:
             old = _manifest(engine, name, entry["key"])
             why = explain(old["components"], plan.components) if old else "the locked key's artifact is not here"
             rows.append((name, False, f"key differs: {plan.key} vs lock {entry['key']} ({why})"))
             continue
         manifest = _manifest(engine, name, plan.key)
-        if "digest" not in entry:
-            rows.append((name, True, "key matches (the lock records no bytes)"))
-        elif manifest is None:
-            rows.append((name, True, "key matches (not built here: bytes not compared)"))
-        elif artifact_digest(manifest) == entry["digest"]:
-            rows.append((name, True, "key matches, bytes match"))
-        else:
-            made_on = entry.get("cpu_model", "unknown")
-            built_on = manifest.get("host", {}).get("cpu_model", cpu_now)
-            rows.append((name, True, f"key matches, bytes differ (made on {made_on}, now {built_on})"))
+        rows.append((name, entry is not None,
+                     verdict(entry, plan.key, manifest, engine.dag.stages[name].run_facts, cpu_now)))
     return rows
+
+
+def verdict(entry: dict | None, key: str, manifest: dict | None, run_facts: tuple[str, ...], cpu_now: str) -> str:
+    """What the lock's `entry` says of the artifact of `key` (its `manifest`, None when not built here)."""
+    if entry is None:
+        return f"not in {LOCK_FILE} (key {key})"
+    if entry["key"] != key:
+        return f"key differs: {key} vs lock {entry['key']}"
+    if "digest" not in entry:
+        return "key matches (the lock records no bytes)"
+    if manifest is None:
+        return "key matches (not built here: bytes not compared)"
+    if artifact_digest(manifest, run_facts) == entry["digest"]:
+        return "key matches, bytes match"
+    made_on = entry.get("cpu_model", "unknown")
+    built_on = manifest.get("host", {}).get("cpu_model", cpu_now)
+    return f"key matches, bytes differ (made on {made_on}, now {built_on})"
 
 
 def _manifest(engine, name: str, key: str) -> dict | None:

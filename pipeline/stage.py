@@ -25,6 +25,8 @@ class Stage:
     sharded: the stage maps shards over worker processes (`ctx.map`); the scheduler grants it between 1
       and `--workers` workers, as many as are free when it starts (results do not depend on how many).
     schema_version: bump when the artifact's layout changes without a code change that shows it.
+    run_facts: files of the artifact whose bytes hold facts of the run (times, the git commit) beside
+      its results; the lock's digest leaves them out, as it does every stage's log.
     """
 
     name: str
@@ -37,6 +39,7 @@ class Stage:
     threads: Callable[[object], int] = field(default=lambda params: 1)
     sharded: bool = False
     schema_version: int = 1
+    run_facts: tuple[str, ...] = ()
     doc: str = ""
 
     def __post_init__(self):
