@@ -16,7 +16,7 @@ VENV := .venv
 GRASPLINE := $(VENV)/bin/graspline
 STAMP := $(VENV)/.installed
 # One make target per stage, named after it with dashes; added as stages land.
-STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance grasp-model execute
+STAGES := ingest pseudo-label render-views crowd-scores action-affordance action-segmentation instructions point-affordance grasp-model execute report
 RUN = $(GRASPLINE) run --profile $(PROFILE) $(if $(SOURCE),--param ingest.source=$(SOURCE)) $(ARGS)
 
 .PHONY: help setup system all test sweep bench status gc lock verify dag $(STAGES) review-simulate grasp

@@ -7,6 +7,7 @@ import hashlib
 import json
 
 from tests.e2e.dag import artifact, graspline
+from tests.e2e.test_report import REBUILT as REPORT_REBUILT
 from tests.e2e.test_resume_training import STAGES as REBUILT_THERE
 
 RESUMED = ("grasp_model", "execute")   # rebuilt after a kill in test_resume_training.py, on the session's upstream
@@ -35,4 +36,4 @@ def test_the_tiny_dag_built_again_one_stage_at_a_time_is_byte_identical(store, t
 
 def test_every_stage_of_the_dag_is_rebuilt_by_one_of_the_two_tests(store):
     built = {p.name for p in store.iterdir() if (p / "current.json").exists()}
-    assert built == set(REBUILT) | set(REBUILT_THERE) | set(RESUMED)
+    assert built == set(REBUILT) | set(REBUILT_THERE) | set(RESUMED) | set(REPORT_REBUILT)
