@@ -146,7 +146,11 @@ def main(argv=None) -> int:
 
 
 def cmd_run(args):
-    _engine(args).run(args.stages or None, force=args.force)
+    engine = _engine(args)
+    for outcome in engine.run(args.stages or None, force=args.force):
+        page = engine.store.artifact_dir(outcome.name, outcome.key) / "index.html"
+        if page.is_file():   # a stage whose artifact is a page to read (the report): where it is
+            print(f"{outcome.name}: open {page.resolve().as_uri()}")
 
 
 def cmd_sweep(args):

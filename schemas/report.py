@@ -20,6 +20,18 @@ INDEX = "index.html"
 FIGURES = "figures"
 SHEETS = "sheets"
 
+# The page's sections, in order: anchor (the id the table of contents links to) -> title
+SECTIONS = {
+    "run": "run: what was built, from what, where",
+    "ingest": "ingest: objects and grasps",
+    "pseudo_label": "pseudo_label: classifier, 3σ filter, self-training",
+    "instructions": "instructions: language for every grasp",
+    "point_affordance": "point_affordance: per-point affordance from a cloud and an instruction",
+    "grasp_model": "grasp_model: grasps from the affordance map and the instruction",
+    "execute": "execute: the grasps carried out by a simulated ShadowHand",
+    "image_branch": "image branch: hand-action affordance from object images",
+}
+
 NOT_RUN = "not run"
 NOT_MEASURED = "not measured"
 

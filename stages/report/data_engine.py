@@ -2,15 +2,12 @@
 from __future__ import annotations
 
 import html
-import shutil
-from pathlib import Path
 
 import numpy as np
 
 from schemas import ingest as ingest_layout
 from schemas import instructions as instructions_layout
 from schemas import pseudo_label as pseudo_label_layout
-from schemas.report import SHEETS
 from schemas.taxonomy import ACTIONS, AFFORDANCES
 from stages.report import paper, plots
 from stages.report.page import Html, Section, dash, heading, image, links, missing, number, paragraph, percent, table
@@ -27,7 +24,7 @@ def key_figures(rows: list[list]) -> Html:
 
 def ingest(up: Upstream, figures: Figures) -> Section:
     m = up.metrics
-    section = Section("ingest", "ingest: objects and grasps")
+    section = Section("ingest")
     section.add(paragraph(f"source: {up.param('source') or 'synthetic'}"), key_figures([
         ["objects", number(up.metric("objects"), "{:.0f}"), NO_PAPER],
         ["grasps (labelled / unlabelled pool)", Html(f"{number(up.metric('samples_labelled'), '{:.0f}')} / "
@@ -70,7 +67,8 @@ def _counts_heatmap(m: dict, figures: Figures) -> str | None:
     classes = [c for c in AFFORDANCES if any(label == c for _, label in counts)]
     matrix = np.array([[counts.get((cat, c), 0) for c in classes] for cat in categories])
     return figures.save("ingest-counts",
-                        plots.heatmap(matrix, categories, classes, "grasps", "grasps per category × class"))
+                        plots.heatmap(matrix, ("category", categories), ("class", classes), "grasps",
+                                      "grasps per category × class"))
 
 
 def _acceptance(m: dict, figures: Figures) -> list[Html]:
@@ -95,9 +93,9 @@ def _acceptance(m: dict, figures: Figures) -> list[Html]:
                   "candidates accepted and rejected, per action"), image(plot, "rejection reasons per action")]
 
 
-def pseudo_label(up: Upstream, figures: Figures, out: Path) -> Section:
+def pseudo_label(up: Upstream, figures: Figures) -> Section:
     m = up.metrics
-    section = Section("pseudo_label", "pseudo_label: classifier, 3σ filter, self-training")
+    section = Section("pseudo_label")
     section.add(key_figures([
         *[[f"classifier accuracy, {split}", percent(up.metric(f"accuracy_{split}"), 2),
            percent(paper.CLASSIFIER_ACCURACY[split], 2)] for split in ("train", "val", "test")],
@@ -111,7 +109,7 @@ def pseudo_label(up: Upstream, figures: Figures, out: Path) -> Section:
     rounds = (up.json(pseudo_label_layout.ROUNDS) or {}).get("rounds", [])
     section.add(heading("per-class thresholds"), _thresholds(rounds))
     section.add(heading("precision and coverage per round"), *_per_round(m, len(rounds), figures))
-    section.add(heading("validation sheets"), _reviews(m, len(rounds)), _sheet_links(up, out))
+    section.add(heading("validation sheets"), _reviews(m, len(rounds)), _sheet_links(up, figures))
     return section
 
 
@@ -163,26 +161,20 @@ def _reviews(m: dict, count: int) -> Html:
                  "annotators' verdicts on each round's sheet")
 
 
-def _sheet_links(up: Upstream, out: Path) -> Html:
+def _sheet_links(up: Upstream, figures: Figures) -> Html:
     sheets = up.files(pseudo_label_layout.SHEET_HTML.format(round="*"))
     if not sheets:
         return paragraph(missing())
     copies = []
     for sheet in sheets:
-        copy = copy_sheet(sheet, out, f"pseudo_label-{sheet.name}")
+        copy = figures.copy_sheet(sheet, f"pseudo_label-{sheet.name}")
         copies.append((copy, f"{sheet.stem} (open it to review; save puts the verdicts in reviews/)"))
     return links(copies)
 
 
-def copy_sheet(sheet: Path, out: Path, name: str) -> str:
-    (out / SHEETS).mkdir(exist_ok=True)
-    shutil.copyfile(sheet, out / SHEETS / name)
-    return f"{SHEETS}/{name}"
-
-
 def instructions(up: Upstream, params) -> Section:
     m = up.metrics
-    section = Section("instructions", "instructions: language for every grasp")
+    section = Section("instructions")
     section.add(key_figures([
         ["instructions", number(up.metric("instructions"), "{:.0f}"), NO_PAPER],
         ["samples with a class (with instructions)", number(up.metric("samples_with_class"), "{:.0f}"), NO_PAPER],

@@ -17,7 +17,7 @@ MAP_METRICS = {"aIoU": "aiou", "AUC": "auc", "SIM": "sim", "MAE": "mae"}
 
 def point_affordance(up: Upstream, figures: Figures, params) -> Section:
     m = up.metrics
-    section = Section("point_affordance", "point_affordance: per-point affordance from a cloud and an instruction")
+    section = Section("point_affordance")
     section.add(key_figures([
         *[[f"test {label}", number(m.get(f"test_{name}")), number(paper.POINT_AFFORDANCE[name])]
           for label, name in MAP_METRICS.items()],
@@ -66,7 +66,7 @@ GRASP_COLUMNS = {"grasps": "grasps", "pass rate": "pass_rate", "semantic ACC": "
 
 def grasp_model(up: Upstream, figures: Figures, params) -> Section:
     m = up.metrics
-    section = Section("grasp_model", "grasp_model: grasps from the affordance map and the instruction")
+    section = Section("grasp_model")
     seconds = _seconds_per_grasp(up, "test")
     section.add(key_figures([
         ["penetration volume, cm³ (mean)", number(m.get("test_penetration_cm3_mean")),
@@ -146,7 +146,7 @@ CONDITIONS = {"generated grasps, scripted": "generated", "generated grasps, scri
 
 def execute(up: Upstream, figures: Figures, params) -> Section:
     m = up.metrics
-    section = Section("execute", "execute: the grasps carried out by a simulated ShadowHand")
+    section = Section("execute")
     section.add(key_figures([
         ["success, generated grasps (scripted)", percent(m.get("generated_success"), 2),
          percent(paper.EXECUTION_SUCCESS, 2)],

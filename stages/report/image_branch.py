@@ -10,32 +10,41 @@ import numpy as np
 from schemas import images as layout
 from schemas.errors import SchemaError
 from stages.report import paper, plots
-from stages.report.data_engine import NO_PAPER, copy_sheet, key_figures
-from stages.report.page import Html, Section, dash, heading, image, links, missing, number, paragraph, percent, table
+from stages.report.data_engine import NO_PAPER, key_figures
+from stages.report.page import (
+    Html,
+    Section,
+    dash,
+    heading,
+    image,
+    links,
+    missing,
+    not_run,
+    number,
+    paragraph,
+    percent,
+    table,
+)
 from stages.report.plots import Figures
 from stages.report.upstream import Upstream
 
 ACTIONS = layout.HAND_ACTIONS
 
 
-def image_branch(ups: dict[str, Upstream], figures: Figures, ablation: Path, out: Path) -> Section:
-    section = Section("image_branch", "image branch: hand-action affordance from object images")
+def image_branch(ups: dict[str, Upstream], figures: Figures, ablation: Path) -> Section:
+    section = Section("image_branch")
     views, crowd = ups.get("render_views"), ups.get("crowd_scores")
     model, segmentation = ups.get("action_affordance"), ups.get("action_segmentation")
     if model is not None:
         section.add(_key_figures(model, segmentation))
-    section.add(heading("rendered views"), _views(views, figures) if views else _not_run("render_views"))
-    section.add(heading("crowd scores"), _crowd(crowd) if crowd else _not_run("crowd_scores"))
+    section.add(heading("rendered views"), _views(views, figures) if views else not_run(["render_views"]))
+    section.add(heading("crowd scores"), _crowd(crowd) if crowd else not_run(["crowd_scores"]))
     section.add(heading("action-affordance scores"),
-                _model(model, crowd, figures) if model else _not_run("action_affordance"))
+                _model(model, crowd, figures) if model else not_run(["action_affordance"]))
     section.add(heading("Table 1: ablation"), _ablation(ablation))
     section.add(heading("segmentation of the parts that afford each action"),
-                _segmentation(segmentation, figures, out) if segmentation else _not_run("action_segmentation"))
+                _segmentation(segmentation, figures) if segmentation else not_run(["action_segmentation"]))
     return section
-
-
-def _not_run(stage: str) -> Html:
-    return paragraph(Html(f"{missing('not run')}: {stage} is not in this run's DAG"))
 
 
 def _key_figures(model: Upstream, segmentation: Upstream | None) -> Html:
@@ -130,7 +139,7 @@ def _ablation(path: Path) -> Html:
                  "action_affordance with and without the second pathway and the size head")
 
 
-def _segmentation(up: Upstream, figures: Figures, out: Path) -> Html:
+def _segmentation(up: Upstream, figures: Figures) -> Html:
     m = up.metrics
     columns = {"IoU": "iou", "whole object (baseline)": "iou_whole_object", "candidate region, before GrabCut":
                "iou_candidate", "map AUC": "map_auc", "mask share of the object": "mask_object_share"}
@@ -148,7 +157,7 @@ def _segmentation(up: Upstream, figures: Figures, out: Path) -> Html:
     parts.append(_human_eval(up))
     sheet = up.file(layout.SHEET_HTML)
     if sheet is not None:
-        parts.append(links([(copy_sheet(sheet, out, "action_segmentation-sheet.html"),
+        parts.append(links([(figures.copy_sheet(sheet, "action_segmentation-sheet.html"),
                              "the human-evaluation sheet (which action does the highlighted region afford?)")]))
     return Html("".join(parts))
 

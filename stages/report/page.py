@@ -6,7 +6,7 @@ import html
 import math
 from dataclasses import dataclass, field
 
-from schemas.report import NOT_MEASURED, NOT_RUN
+from schemas.report import NOT_MEASURED, NOT_RUN, SECTIONS
 
 
 class Html(str):
@@ -77,22 +77,28 @@ def links(items: list[tuple[str, str]]) -> Html:
 
 @dataclass
 class Section:
-    """One part of the page: an anchor for the table of contents, a title, and its markup in order."""
+    """One part of the page (an anchor of schemas.report.SECTIONS) and its markup in order."""
 
     anchor: str
-    title: str
     parts: list[Html] = field(default_factory=list)
     ran: bool = True
+
+    @property
+    def title(self) -> str:
+        return SECTIONS[self.anchor]
 
     def add(self, *parts: Html) -> Section:
         self.parts.extend(parts)
         return self
 
 
-def not_run(anchor: str, title: str, stages: list[str]) -> Section:
-    """The section of stages the DAG does not hold or that were not built."""
-    return Section(anchor, title, [paragraph(Html(f"{missing(NOT_RUN)}: {html.escape(', '.join(stages))} "
-                                                  "not in this run's DAG"))], ran=False)
+def not_run(stages: list[str]) -> Html:
+    return paragraph(Html(f"{missing(NOT_RUN)}: {html.escape(', '.join(stages))} not in this run's DAG"))
+
+
+def not_run_section(anchor: str, stages: list[str]) -> Section:
+    """The section of stages the DAG does not hold."""
+    return Section(anchor, [not_run(stages)], ran=False)
 
 
 STYLE = """

@@ -10,15 +10,17 @@ from pathlib import Path
 
 import numpy as np
 
-from schemas.report import FIGURES
+from schemas.report import FIGURES, SHEETS
 
 WIDTH_IN = 7.5      # a plot's width: within a laptop screen at the page's dpi
 
 
 class Figures:
-    """Writes the section's figures under figures/ and returns their paths relative to the page."""
+    """Writes the page's figures under figures/ (and the sheets it links to under sheets/) and returns
+    their paths relative to the page."""
 
     def __init__(self, out: Path, dpi: int):
+        self.out = out
         self.folder = out / FIGURES
         self.folder.mkdir(parents=True, exist_ok=True)
         self.dpi = dpi
@@ -37,6 +39,12 @@ class Figures:
         self.written += 1
         return f"{FIGURES}/{name}.png"
 
+    def copy_sheet(self, sheet: Path, name: str) -> str:
+        """A validation sheet, beside the page so that its link works wherever the page is copied."""
+        (self.out / SHEETS).mkdir(exist_ok=True)
+        shutil.copyfile(sheet, self.out / SHEETS / name)
+        return f"{SHEETS}/{name}"
+
 
 def new_figure(height_in: float, columns: int = 1, rows: int = 1, width_in: float = WIDTH_IN):
     from matplotlib.figure import Figure
@@ -45,8 +53,10 @@ def new_figure(height_in: float, columns: int = 1, rows: int = 1, width_in: floa
     return figure, figure.subplots(rows, columns, squeeze=False)
 
 
-def heatmap(matrix: np.ndarray, row_labels: list[str], column_labels: list[str], colorbar: str, title: str):
-    """Counts as colours, each cell written in it (rows × columns)."""
+def heatmap(matrix: np.ndarray, rows: tuple[str, list[str]], columns: tuple[str, list[str]], colorbar: str,
+            title: str):
+    """Counts as colours, each cell written in it; rows and columns: (axis name, labels)."""
+    (row_name, row_labels), (column_name, column_labels) = rows, columns
     figure, axes = new_figure(0.32 * len(row_labels) + 1.8)
     ax = axes[0, 0]
     shown = ax.imshow(matrix, cmap="Blues", aspect="auto")
@@ -57,6 +67,8 @@ def heatmap(matrix: np.ndarray, row_labels: list[str], column_labels: list[str],
         if value:
             ax.text(j, i, f"{value:g}", ha="center", va="center", fontsize=7,
                     color="white" if value > 0.6 * top else "black")
+    ax.set_xlabel(column_name)
+    ax.set_ylabel(row_name)
     figure.colorbar(shown, ax=ax, label=colorbar)
     ax.set_title(title)
     return figure

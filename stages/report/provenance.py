@@ -33,7 +33,7 @@ def git_commit() -> str:
 
 
 def run_section(ups: dict[str, Upstream], stages: tuple[str, ...], profile: str) -> Section:
-    section = Section("run", "run: what was built, from what, where")
+    section = Section("run")
     machine = host()
     durations = [u.timing("duration_s") for u in ups.values() if u.timing("duration_s") is not None]
     section.add(table(["", ""], [

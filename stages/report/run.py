@@ -3,7 +3,7 @@ from __future__ import annotations
 
 from schemas.report import INDEX
 from stages.report import UPSTREAM, data_engine, generator, image_branch, provenance
-from stages.report.page import Html, Section, not_run, paragraph, render
+from stages.report.page import Html, Section, not_run_section, paragraph, render
 from stages.report.plots import Figures
 from stages.report.upstream import Upstream
 
@@ -29,25 +29,25 @@ def build_sections(ups: dict[str, Upstream], figures: Figures, ctx) -> list[Sect
     """One section per stage of the AffordGrasp branch and one for the image branch, in the DAG's order."""
     p = ctx.params
     builders = {
-        "ingest": ("ingest: objects and grasps", lambda up: data_engine.ingest(up, figures)),
-        "pseudo_label": ("pseudo_label", lambda up: data_engine.pseudo_label(up, figures, ctx.out)),
-        "instructions": ("instructions", lambda up: data_engine.instructions(up, p)),
-        "point_affordance": ("point_affordance", lambda up: generator.point_affordance(up, figures, p)),
-        "grasp_model": ("grasp_model", lambda up: generator.grasp_model(up, figures, p)),
-        "execute": ("execute", lambda up: generator.execute(up, figures, p)),
+        "ingest": lambda up: data_engine.ingest(up, figures),
+        "pseudo_label": lambda up: data_engine.pseudo_label(up, figures),
+        "instructions": lambda up: data_engine.instructions(up, p),
+        "point_affordance": lambda up: generator.point_affordance(up, figures, p),
+        "grasp_model": lambda up: generator.grasp_model(up, figures, p),
+        "execute": lambda up: generator.execute(up, figures, p),
     }
     sections = []
-    for name, (title, build) in builders.items():
+    for name, build in builders.items():
         if name in ups:
             ctx.log(f"section {name}")
             sections.append(build(ups[name]))
         else:
-            sections.append(not_run(name, title, [name]))
+            sections.append(not_run_section(name, [name]))
     if any(name in ups for name in IMAGE_STAGES):
         ctx.log("section image branch")
-        sections.append(image_branch.image_branch(ups, figures, ctx.inputs["ablation"], ctx.out))
+        sections.append(image_branch.image_branch(ups, figures, ctx.inputs["ablation"]))
     else:
-        sections.append(not_run("image_branch", "image branch", list(IMAGE_STAGES)))
+        sections.append(not_run_section("image_branch", list(IMAGE_STAGES)))
     return sections
 
 

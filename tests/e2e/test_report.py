@@ -6,11 +6,9 @@ import shutil
 
 import pytest
 
-from schemas.report import INDEX
+from schemas.report import INDEX, SECTIONS
 from tests.e2e.dag import artifact, graspline
 
-SECTIONS = ("run", "ingest", "pseudo_label", "instructions", "point_affordance", "grasp_model", "execute",
-            "image_branch")
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 REBUILT = ("report",)   # rebuilt here (test_reproducible.py checks that every stage is rebuilt somewhere)
 

@@ -10,8 +10,9 @@ from tests.e2e.dag import artifact, graspline
 
 
 def test_second_run_is_a_no_op_and_verify_passes(store):
-    out = graspline("run", store=store).stdout
-    assert all("up to date" in line for line in out.splitlines())
+    out = graspline("run", store=store).stdout.splitlines()
+    assert out[-1] == f"report: open {(artifact(store, 'report') / 'index.html').resolve().as_uri()}"
+    assert all("up to date" in line for line in out[:-1])
     assert "0 damaged" in graspline("verify", store=store).stdout
 
 

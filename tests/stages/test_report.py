@@ -9,15 +9,12 @@ from pipeline.context import Context
 from pipeline.progress import Logger
 from pipeline.store import Artifact
 from schemas.errors import SchemaError
-from schemas.report import INDEX, NOT_MEASURED, NOT_RUN
+from schemas.report import INDEX, NOT_MEASURED, NOT_RUN, SECTIONS
 from stages.report import UPSTREAM
 from stages.report.page import number, percent
 from stages.report.params import ReportParams
 from stages.report.run import run
 from stages.report.upstream import split_suffix, spread
-
-SECTIONS = ("run", "ingest", "pseudo_label", "instructions", "point_affordance", "grasp_model", "execute",
-            "image_branch")
 
 
 class Cells(HTMLParser):
