@@ -50,9 +50,10 @@ all: setup ## build the whole DAG (PROFILE=tiny|default|full, SOURCE=format:path
 $(STAGES): setup ## build % and what is stale upstream
 	$(RUN) $(subst -,_,$@)
 
-test: setup ## ruff, then the tests (ARGS: pytest's, e.g. ARGS=tests/pipeline)
+# One pytest worker per core (pytest-xdist): the tiny DAG's store is built once and shared (tests/e2e/conftest.py).
+test: setup ## ruff, then the tests, a worker per core (ARGS: pytest's, e.g. ARGS=tests/pipeline, ARGS="-n 0")
 	$(VENV)/bin/ruff check .
-	$(VENV)/bin/python -m pytest -q $(ARGS)
+	$(VENV)/bin/python -m pytest -q -n auto $(ARGS)
 
 # A stage over seeds and param values: make sweep STAGE=pseudo_label ARGS="--seeds 0,1,2 --metrics test_accuracy"
 sweep: setup ## build STAGE over seeds and param values, and tabulate its metrics (ARGS="--seeds 0,1,2 ...")

@@ -6,7 +6,7 @@ import pyarrow.parquet as pq
 
 from schemas import images as layout
 from schemas import ingest
-from tests.e2e.dag import artifact, graspline
+from tests.e2e.dag import artifact, graspline, store_copy
 
 
 def table(store, stage, name):
@@ -85,9 +85,9 @@ def test_simulated_verdicts_flow_back_into_the_human_evaluation(store, tmp_path)
     verdicts = tmp_path / "reviews"
     graspline("review-simulate-images", "--annotators", "6", "--out", str(verdicts / "simulated.csv"), store=store)
     stimuli = table(store, "action_segmentation", layout.STIMULI_TABLE)
-    graspline("run", "action_segmentation", "--param", f"action_segmentation.reviews={verdicts}", store=store)
-    m = json.loads((artifact(store, "action_segmentation") / "metrics.json").read_text())
+    reviewed = store_copy(store, tmp_path / "store", ("ingest", "render_views", "crowd_scores", "action_affordance"))
+    graspline("run", "action_segmentation", "--param", f"action_segmentation.reviews={verdicts}", store=reviewed)
+    m = json.loads((artifact(reviewed, "action_segmentation") / "metrics.json").read_text())
     assert m["human_eval_verdicts"] == 6 * len(stimuli)
     if any(not s["catch_action"] for s in stimuli) and m.get("human_eval_annotators_kept"):
         assert 0 <= m["human_eval_accuracy"] <= 1
-    graspline("run", "action_segmentation", store=store)   # point the profile back at the plain build

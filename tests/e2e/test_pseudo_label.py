@@ -2,14 +2,13 @@
 CLI (`graspline review-simulate` verdicts in, corrected labels out; a malformed verdict file stops the run)."""
 import csv
 import json
-import shutil
 
 import pyarrow.parquet as pq
 import pytest
 
 from schemas import ingest as ingest_layout
 from schemas import pseudo_label as layout
-from tests.e2e.dag import artifact, graspline
+from tests.e2e.dag import artifact, graspline, store_copy
 
 
 def test_pseudo_label_labels_every_ingest_sample_and_reports_its_figures(store):
@@ -37,8 +36,7 @@ def test_pseudo_label_labels_every_ingest_sample_and_reports_its_figures(store):
 @pytest.fixture(scope="module")
 def own_store(store, tmp_path_factory):
     """A copy of the session store, so reruns with other verdicts leave the shared one as it was."""
-    copy = tmp_path_factory.mktemp("pl") / "store"
-    shutil.copytree(store, copy)
+    copy = store_copy(store, tmp_path_factory.mktemp("pl") / "store")
     rounds = json.loads((artifact(copy, "pseudo_label") / layout.ROUNDS).read_text())["rounds"]
     if not rounds[0]["sheet_items"]:
         pytest.fail("the tiny run accepted nothing in round 1, so there is no sheet to review")

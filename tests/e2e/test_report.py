@@ -7,7 +7,8 @@ import shutil
 import pytest
 
 from schemas.report import INDEX, SECTIONS
-from tests.e2e.dag import artifact, graspline
+from stages.report import UPSTREAM
+from tests.e2e.dag import artifact, graspline, store_copy
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 REBUILT = ("report",)   # rebuilt here (test_reproducible.py checks that every stage is rebuilt somewhere)
@@ -47,13 +48,14 @@ def test_the_tiny_report_reads_whole_in_a_browser_without_network(store):
     assert screenshot.stat().st_size > 0
 
 
-def test_graspline_path_names_the_page_and_a_rebuild_keeps_key_and_figures(store):
+def test_graspline_path_names_the_page_and_a_rebuild_keeps_key_and_figures(store, tmp_path):
     folder = artifact(store, "report")
     assert graspline("path", "report", store=store).stdout.strip() == str((folder / INDEX).resolve())
-    before = file_hashes(folder)
-    graspline("run", "report", "--force", store=store)
-    assert artifact(store, "report") == folder
-    after = file_hashes(folder)
+    again = store_copy(store, tmp_path / "store", UPSTREAM)
+    graspline("run", "report", store=again)
+    rebuilt = artifact(again, "report")
+    assert rebuilt.name == folder.name
+    before, after = file_hashes(folder), file_hashes(rebuilt)
     assert {p for p in before if p.startswith("figures/")} and before.keys() == after.keys()
     assert {p for p in before if before[p] != after[p]} <= {INDEX, "stage.log", "manifest.json"}
 

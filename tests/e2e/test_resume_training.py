@@ -10,14 +10,13 @@ a checkpoint appearing, so that the rerun surely resumes a training from one."""
 import hashlib
 import json
 import os
-import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from tests.e2e.dag import REPO, artifact, graspline
+from tests.e2e.dag import REPO, artifact, graspline, store_copy
 from tests.helpers import kill_group, wait_for
 
 STAGES = ("pseudo_label", "instructions", "point_affordance")
@@ -52,11 +51,7 @@ def hashes(store: Path) -> dict[str, str]:
 
 def trial_store(ingested: Path, folder: Path) -> Path:
     """A fresh store holding only the shared ingest (and the store's .cache)."""
-    folder.mkdir(parents=True)
-    shutil.copytree(ingested / "ingest", folder / "ingest")
-    if (ingested / ".cache").exists():
-        shutil.copytree(ingested / ".cache", folder / ".cache")
-    return folder
+    return store_copy(ingested, folder, ("ingest",))
 
 
 @pytest.fixture(scope="module")
@@ -122,12 +117,7 @@ def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(inges
 def killed_and_resumed(store: Path, tmp_path: Path, stage: str, upstream: tuple, interrupted) -> tuple[Path, Path]:
     """`stage` built on a copy of the session's upstream, killed once `interrupted(trial store)` holds, and run
     again: its artifact and the session's."""
-    trial = tmp_path / "store"
-    trial.mkdir()
-    for name in upstream:
-        shutil.copytree(store / name, trial / name)
-    if (store / ".cache").exists():
-        shutil.copytree(store / ".cache", trial / ".cache")
+    trial = store_copy(store, tmp_path / "store", upstream)
     proc = start("run", stage, store=trial)
     try:
         wait_for(lambda: interrupted(trial) or proc.poll() is not None, timeout_s=600, poll_s=0.005)

@@ -251,8 +251,38 @@ def run_ingest(store: Path, source: str, **params) -> Path:
     return store / "ingest" / e.plan("ingest").key
 
 
+class InProcess:
+    """Runs a stage's shards in this process, one after another: a one-worker pool without starting it."""
+
+    def run(self, fn, shards, on_done) -> None:
+        from pipeline.shards import run_shard
+
+        for shard in shards:
+            on_done(shard, run_shard(fn, shard))
+
+
 def refused(store: Path, source: str, **params) -> str:
-    """Run ingest on bad input: the error message, after checking that nothing was committed."""
+    """Ingest's code on bad input, run in this process (a build process costs seconds of imports): the
+    error's message. `refused_by_the_engine` checks the engine's part too."""
+    from pipeline.context import Context
+    from pipeline.progress import Logger
+    from schemas.errors import GrasplineError
+    from stages.ingest.run import run
+
+    plan = engine(store, source, **params).plan("ingest")
+    out = store / "partial"
+    out.mkdir(parents=True)
+    inputs = {name: Path(path) for name, path in plan.input_paths.items()}
+    try:
+        run(Context("ingest", plan.key, plan.params, plan.seed, out, {}, inputs, InProcess(), Logger("ingest")))
+    except (GrasplineError, ValueError) as e:
+        return str(e)
+    raise AssertionError(f"ingest of {source} succeeded; expected an error")
+
+
+def refused_by_the_engine(store: Path, source: str, **params) -> str:
+    """Run ingest on bad input through the engine: the error message, after checking that nothing was
+    committed."""
     from pipeline.runner import StageFailed
 
     try:

@@ -138,5 +138,5 @@ def test_unknown_category_is_rejected(tmp_path):
 def test_malicious_pickle_is_refused_naming_the_global(tmp_path):
     root = fixtures.write_oakink(tmp_path / "OakInk")
     fixtures.dump_pickle(root / GRASP / "hand_param.pkl", {"pose": RunsCommand(root / "pwned")})
-    message = fixtures.refused(tmp_path / "store", f"oakink:{root}")
+    message = fixtures.refused_by_the_engine(tmp_path / "store", f"oakink:{root}")
     assert "posix.system" in message and not (root / "pwned").exists()
