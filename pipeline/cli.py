@@ -203,6 +203,8 @@ def cmd_show(args):
 def cmd_path(args):
     """The artifact the code and profile plan now, when it is built (a stale one is not the answer)."""
     engine = _engine(args)
+    if args.stage not in engine.dag.stages:
+        raise GrasplineError(f"unknown stage {args.stage!r}; known: {', '.join(engine.dag.stages)}")
     key = engine.plan(args.stage).key
     if engine.store.problem(args.stage, key) is not None:
         raise GrasplineError(f"{args.stage} is not built for the current code and profile {args.profile!r} "

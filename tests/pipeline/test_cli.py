@@ -103,3 +103,10 @@ def test_cli_start_imports_no_stage_or_benchmark_code():
             "if m.split('.')[0] in ('stages', 'bench', 'torch', 'numpy')))")
     out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True).stdout
     assert out.strip() == "[]"
+
+
+def test_path_names_only_a_built_artifact_of_the_current_code(tmp_path, capsys):
+    assert main(["path", "nope", "--profile", "tiny", "--store", str(tmp_path)]) == 1
+    assert "unknown stage 'nope'; known: ingest," in one_line_error(capsys)
+    assert main(["path", "report", "--profile", "tiny", "--store", str(tmp_path)]) == 1
+    assert "report is not built for the current code and profile 'tiny'" in one_line_error(capsys)
