@@ -46,7 +46,7 @@ class Checkpointer:
         meta = json.loads((path / "state.json").read_text())
         model.load_state_dict({k[len("model."):]: v for k, v in tensors.items() if k.startswith("model.")})
         if optimizer is not None:
-            optimizer.load_state_dict(_unflatten_optimizer(meta["optimizer"], tensors))
+            optimizer.load_state_dict(unflatten_optimizer(meta["optimizer"], tensors))
         torch.set_rng_state(tensors["rng.torch"])
         if generator is not None:
             generator.set_state(tensors["rng.generator"])
@@ -66,7 +66,7 @@ class Checkpointer:
         tensors = {f"model.{k}": v.detach().contiguous() for k, v in model.state_dict().items()}
         meta = {"step": step, "optimizer": None}
         if optimizer is not None:
-            meta["optimizer"] = _flatten_optimizer(optimizer.state_dict(), tensors)
+            meta["optimizer"] = flatten_optimizer(optimizer.state_dict(), tensors)
         if extra is not None:
             meta["extra"] = extra
         tensors["rng.torch"] = torch.get_rng_state()
@@ -82,7 +82,7 @@ class Checkpointer:
             shutil.rmtree(old)
 
 
-def _flatten_optimizer(state: dict, tensors: dict) -> dict:
+def flatten_optimizer(state: dict, tensors: dict) -> dict:
     """Tensors go to the safetensors file under `optim.<param>.<name>`; the rest stays JSON."""
     import torch
 
@@ -98,7 +98,7 @@ def _flatten_optimizer(state: dict, tensors: dict) -> dict:
     return {"state": per_param, "param_groups": state["param_groups"]}
 
 
-def _unflatten_optimizer(meta: dict, tensors: dict) -> dict:
+def unflatten_optimizer(meta: dict, tensors: dict) -> dict:
     state = {
         int(pid): {name: tensors[v["tensor"]] if "tensor" in v else v["value"] for name, v in entries.items()}
         for pid, entries in meta["state"].items()

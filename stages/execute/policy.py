@@ -55,6 +55,7 @@ from typing import TYPE_CHECKING, Callable
 import gymnasium
 import numpy as np
 
+from pipeline.checkpoint import flatten_optimizer, unflatten_optimizer
 from schemas import errors
 from stages.execute import params as constants
 from stages.execute.params import ExecuteParams
@@ -517,7 +518,7 @@ class PolicyCheckpoint:
     def save(self, path: Path) -> None:
         """Atomically (a temporary file renamed over `path`)."""
         tensors = _prefixed("policy.", self.weights.state)
-        optimizer = _flatten_optimizer(self.optimizer, tensors)
+        optimizer = flatten_optimizer(self.optimizer, tensors)
         _write(Path(path), tensors, {"kind": "checkpoint", "iteration": self.iteration, "run": self.run,
                                      "optimizer": optimizer, **self.weights._meta()})
 
@@ -526,7 +527,7 @@ class PolicyCheckpoint:
         path = Path(path)
         tensors, meta = _read(path, "checkpoint")
         try:
-            optimizer = _unflatten_optimizer(meta["optimizer"], tensors)
+            optimizer = unflatten_optimizer(meta["optimizer"], tensors)
             return cls(int(meta["iteration"]), PolicyWeights._from(tensors, meta, path), optimizer, meta["run"])
         except (KeyError, TypeError) as e:
             raise PolicyFileError(f"{path}: metadata is not a policy checkpoint's ({e})") from None
@@ -575,26 +576,6 @@ def _read(path: Path, kind: str) -> tuple[dict, dict]:
         if tensor.is_floating_point() and not torch.isfinite(tensor).all():
             raise PolicyFileError(f"{path}: tensor {name!r} holds NaN or infinite values")
     return tensors, meta
-
-
-def _flatten_optimizer(state: dict, tensors: dict) -> dict:
-    """Tensors go to the file under `optim.<param>.<name>`; the rest stays JSON (as pipeline/checkpoint.py)."""
-    per_param = {}
-    for pid, entries in state["state"].items():
-        per_param[str(pid)] = {}
-        for name, value in entries.items():
-            if hasattr(value, "detach"):
-                tensors[f"optim.{pid}.{name}"] = value.detach().contiguous()
-                per_param[str(pid)][name] = {"tensor": f"optim.{pid}.{name}"}
-            else:
-                per_param[str(pid)][name] = {"value": value}
-    return {"state": per_param, "param_groups": state["param_groups"]}
-
-
-def _unflatten_optimizer(meta: dict, tensors: dict) -> dict:
-    state = {int(pid): {name: tensors[v["tensor"]] if "tensor" in v else v["value"] for name, v in entries.items()}
-             for pid, entries in meta["state"].items()}
-    return {"state": state, "param_groups": meta["param_groups"]}
 
 
 # --- training ----------------------------------------------------------------------------------------------
