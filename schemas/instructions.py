@@ -17,8 +17,9 @@ the text names no part ("Wrap your fingers around the mug.").
 
 `phrasing` says which bank a text comes from (stages/instructions/templates.py): "seen" (the bank
 training uses; every sample gets `per_sample` of these), "held_out" (whole phrasings never trained
-on, on val and test samples) and "handwritten" (a hand-written set of other forms, on test samples of
-the 8 actions). Consumers that train must use only "seen" rows of the train split.
+on, on val and test samples) and "handwritten" (hand-written sets of other forms, on val and test
+samples of the 8 actions; val's sentences and part words are not test's, so that val can choose for
+them). Consumers that train must use only "seen" rows of the train split.
 """
 from __future__ import annotations
 

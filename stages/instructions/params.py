@@ -15,7 +15,8 @@ class InstructionsParams:
     held_out_per_sample: int = 3
     """Instructions per val/test sample from the held-out bank (evaluation only, never trained on)."""
     handwritten_per_sample: int = 3
-    """Instructions per test sample of an action from the hand-written set (evaluation only)."""
+    """Instructions per val and test sample of an action from the hand-written sets (evaluation only; val
+    has its own sentences, templates.HANDWRITTEN_VAL)."""
     compose_rate: float = 0.0
     """Training text augmentation: the share of train-split instructions (of the 8 actions) built from a
     verb phrase, a part reference and a purpose (templates.VERB_PHRASES) instead of a bank sentence."""

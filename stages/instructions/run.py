@@ -94,7 +94,7 @@ class Writer:
 
     def instructions(self, s: dict, label: int) -> list[dict]:
         """The sample's seen-bank instructions (train-split ones framed at frame_rate), then on val/test
-        its held-out ones and on test its hand-written ones (templates.PHRASINGS)."""
+        its held-out ones and its hand-written ones (val's from its own bank: templates.bank)."""
         rng = self.ctx.rng("sample", s["sample_id"])
         part = self.part(s, label, rng)
         written, backends = self.texts(label, s["category"], part, rng)
@@ -103,9 +103,10 @@ class Writer:
             written = self.composed_some(written, label, s["category"], part, self.ctx.rng("compose", s["sample_id"]))
             written = self.framed_some(written, self.ctx.rng("frame", s["sample_id"]))
         for phrasing, n, splits in (("held_out", self.p.held_out_per_sample, ("val", "test")),
-                                    ("handwritten", self.p.handwritten_per_sample, ("test",))):
+                                    ("handwritten", self.p.handwritten_per_sample, ("val", "test"))):
             if s["split"] in splits and label in templates.BANKS[phrasing]:
-                more = templates.write(label, s["category"], part, n, self.ctx.rng(phrasing, s["sample_id"]), phrasing)
+                more = templates.write(label, s["category"], part, n, self.ctx.rng(phrasing, s["sample_id"]), phrasing,
+                                       s["split"])
                 written, backends, phrasings = written + more, backends + ["template"] * n, phrasings + [phrasing] * n
         return [{"instruction_id": f"{s['sample_id']}/{k}", "sample_id": s["sample_id"], "object_id": s["object_id"],
                  "category": s["category"], "split": s["split"], "label": label, "part": w.part, "text": w.text,

@@ -247,6 +247,75 @@ HANDWRITTEN: dict[int, tuple[str, ...]] = {
         "Push the {alias} of the {obj} up and let it swing back.",
     ),
 }
+# The val split's hand-written set: the same kinds of form as HANDWRITTEN, other sentences and other
+# words for the parts (VAL_PART_ALIASES), so that val can choose for robustness to phrasing without
+# choosing on the test split's sentences.
+HANDWRITTEN_VAL: dict[int, tuple[str, ...]] = {
+    HANDLE_GRASP: (
+        "Can you hold the {obj} by the {alias} for me?",
+        "Please take the {obj} by its {alias}.",
+        "Hold it the way it's meant to be held.",
+        "Would you grab hold of the {obj}'s {part}?",
+        "The {alias} is where the {obj} should be gripped{purpose}.",
+        "Get hold of the {obj} at its {alias}, please.",
+    ),
+    PRESS: (
+        "Can you push on the {obj}'s {alias} with a finger?",
+        "Press it down, please.",
+        "Would you push the {alias} of the {obj} in{purpose}?",
+        "I need the {obj}'s {part} pressed.",
+        "Put a fingertip on the {alias} and press.",
+        "Could the {alias} of the {obj} be pushed down?",
+    ),
+    LIFT: (
+        "Can you raise the {obj}, holding it at the {alias}?",
+        "Please pick the {obj} up by the {alias}.",
+        "Lift it, please.",
+        "I'd like the {obj} off the table; use its {part}.",
+        "Would you hoist the {obj} up by the {alias}{purpose}?",
+        "Get the {obj} up in the air by its {alias}.",
+    ),
+    WRAP_GRASP: (
+        "Can you close your fingers all the way around the {obj}'s {alias}?",
+        "Please grip the {alias} of the {obj} with your whole hand.",
+        "Wrap it in your hand.",
+        "I want your palm and fingers around the {part}{purpose}.",
+        "Would you put your hand all the way round the {obj}?",
+        "Hold the {obj}'s {alias} in a tight fist.",
+    ),
+    TWIST: (
+        "Can you turn the {obj}'s {alias}?",
+        "Please twist the {alias} to open it{purpose}.",
+        "Twist it open.",
+        "I need the {part} of the {obj} turned.",
+        "Would you screw the {alias} of the {obj} back on?",
+        "Rotate the {alias} a bit, please.",
+    ),
+    SUPPORT: (
+        "Can you hold the {obj} up from below its {alias}?",
+        "Please keep the {obj} on your flat palm.",
+        "Carry it with your hand underneath.",
+        "I'd like your hand under the {obj}'s {part}{purpose}.",
+        "Would you prop up the {alias} of the {obj} from underneath?",
+        "Let the {alias} rest on your open hand.",
+    ),
+    PULL: (
+        "Can you pull on the {alias} of the {obj}?",
+        "Please drag the {obj} towards you by its {alias}.",
+        "Pull it closer.",
+        "I want the {obj}'s {part} pulled towards me.",
+        "Would you tug the {obj} by the {alias}{purpose}?",
+        "Draw it back towards yourself with the {alias}.",
+    ),
+    LEVER: (
+        "Can you pivot the {obj}'s {alias}?",
+        "Please swing the {alias} of the {obj} open{purpose}.",
+        "Flip it up.",
+        "I need the {part} of the {obj} tilted.",
+        "Would you work the {alias} of the {obj} up and down?",
+        "Move the {alias} like a lever.",
+    ),
+}
 # Another everyday word for a part, for the hand-written set: (category, part) -> word.
 PART_ALIASES: dict[tuple[str, str], str] = {
     ("bag", "body"): "bottom", ("bag", "strap"): "handles", ("bottle", "body"): "middle", ("bottle", "cap"): "top",
@@ -258,6 +327,18 @@ PART_ALIASES: dict[tuple[str, str], str] = {
     ("laptop", "base"): "bottom half", ("laptop", "keys"): "keyboard", ("laptop", "lid"): "screen",
     ("mug", "body"): "cup", ("mug", "bottom"): "base", ("mug", "handle"): "loop", ("pot", "bottom"): "base",
     ("pot", "handle"): "grips", ("pot", "lid-knob"): "knob on the lid", ("scissors", "finger-loop"): "rings",
+}
+VAL_PART_ALIASES: dict[tuple[str, str], str] = {
+    ("bag", "body"): "main compartment", ("bag", "strap"): "straps", ("bottle", "body"): "sides",
+    ("bottle", "cap"): "lid", ("dispenser", "body"): "container", ("dispenser", "collar"): "shoulder",
+    ("dispenser", "pump-head"): "nozzle", ("earphone", "ear-cup"): "earpiece", ("earphone", "headband"): "arch",
+    ("faucet", "knob"): "tap", ("faucet", "lever"): "arm", ("handle-bottle", "body"): "belly",
+    ("handle-bottle", "cap"): "lid", ("handle-bottle", "handle"): "carrying handle", ("jar", "body"): "walls",
+    ("jar", "lid"): "cap", ("keyboard", "keys"): "keycaps", ("keyboard", "slab"): "case", ("knife", "handle"): "hilt",
+    ("laptop", "base"): "lower half", ("laptop", "keys"): "keypad", ("laptop", "lid"): "display",
+    ("mug", "body"): "sides", ("mug", "bottom"): "underside", ("mug", "handle"): "handhold",
+    ("pot", "bottom"): "underside", ("pot", "handle"): "side handles", ("pot", "lid-knob"): "top knob",
+    ("scissors", "finger-loop"): "finger holes",
 }
 # Training-only text augmentation: a bank phrasing said as a request or a question (instructions'
 # frame_rate). The evaluated phrasings are never framed.
@@ -338,9 +419,23 @@ ACTION_WORDS: dict[int, tuple[str, ...]] = {
     NO_GRASP: ("near", "hover", "without touching", "close to", "approach", "beside", "away from", "short of"),
 }
 assert set(TEMPLATES) == set(HELD_OUT) == set(ACTION_WORDS) == set(GENERIC_PURPOSES)
-assert set(HANDWRITTEN) == set(VERB_PHRASES) == set(ACTIONS)
+assert set(HANDWRITTEN) == set(HANDWRITTEN_VAL) == set(VERB_PHRASES) == set(ACTIONS)
+assert set(VAL_PART_ALIASES) == set(PART_ALIASES)
 BANKS: dict[str, dict[int, tuple[str, ...]]] = {"seen": TEMPLATES, "held_out": HELD_OUT, "handwritten": HANDWRITTEN}
 assert tuple(BANKS) == PHRASINGS
+
+
+@dataclass(frozen=True)
+class Bank:
+    phrasings: dict[int, tuple[str, ...]]   # per class
+    aliases: dict[tuple[str, str], str]     # (category, part) -> the word {alias} fills in
+
+
+def bank(phrasing: str, split: str = "test") -> Bank:
+    """The phrasings of PHRASINGS' `phrasing` on a split: val's hand-written ones are its own."""
+    if phrasing == "handwritten" and split == "val":
+        return Bank(HANDWRITTEN_VAL, VAL_PART_ALIASES)
+    return Bank(BANKS[phrasing], PART_ALIASES)
 
 
 def object_name(category: str) -> str:
@@ -355,9 +450,9 @@ def purposes(category: str, label: int, part: str) -> tuple[str, ...]:
     return PART_PURPOSES.get((category, label, part)) or PURPOSES.get((category, label), GENERIC_PURPOSES[label])
 
 
-def fill(template: str, category: str, part: str, purpose: str) -> str:
+def fill(template: str, category: str, part: str, purpose: str, aliases=PART_ALIASES) -> str:
     text = template.format(obj=object_name(category), part=part_name(part), purpose=f" {purpose}" if purpose else "",
-                           alias=PART_ALIASES.get((category, part), part_name(part)))
+                           alias=aliases.get((category, part), part_name(part)))
     text = re.sub(r"s's\b", "s'", text)   # the scissors' finger loops
     return text[0].upper() + text[1:]
 
@@ -372,18 +467,21 @@ class Written:
     part: str        # the part the text names ("" where it names none)
 
 
-def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "seen") -> list[Written]:
-    """`n` instructions from `n` different phrasings of one bank (PHRASINGS); a phrasing with a purpose
-    slot gets one half the time."""
-    bank = BANKS[phrasing][label]
-    if n > len(bank):
-        raise ValueError(f"{n} {phrasing} instructions asked for class {label}, which has {len(bank)} phrasings")
+def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "seen",
+          split: str = "test") -> list[Written]:
+    """`n` instructions from `n` different phrasings of one bank (PHRASINGS, that split's: `bank`); a
+    phrasing with a purpose slot gets one half the time."""
+    chosen = bank(phrasing, split)
+    phrasings = chosen.phrasings[label]
+    if n > len(phrasings):
+        raise ValueError(f"{n} {phrasing} instructions asked for class {label}, which has {len(phrasings)} phrasings")
     whys = purposes(category, label, part)
     written = []
-    for t in rng.choice(len(bank), n, replace=False):
-        template = bank[int(t)]
+    for t in rng.choice(len(phrasings), n, replace=False):
+        template = phrasings[int(t)]
         why = whys[int(rng.integers(len(whys)))] if whys and "{purpose}" in template and rng.random() < 0.5 else ""
-        written.append(Written(fill(template, category, part, why), part if names_part(template) else ""))
+        written.append(Written(fill(template, category, part, why, chosen.aliases),
+                               part if names_part(template) else ""))
     return written
 
 

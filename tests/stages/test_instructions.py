@@ -30,7 +30,21 @@ def test_every_action_has_seven_seen_and_three_held_out_phrasings_and_the_banks_
         assert len(held_out) == 3 and not seen & held_out, AFFORDANCES[label]
         assert len(seen) >= (7 if label in ACTIONS else 5), AFFORDANCES[label]
         if label in ACTIONS:
-            assert len(set(templates.HANDWRITTEN[label])) == 6 and not set(templates.HANDWRITTEN[label]) & seen
+            test_set, val_set = set(templates.HANDWRITTEN[label]), set(templates.HANDWRITTEN_VAL[label])
+            assert len(test_set) == len(val_set) == 6 and not (test_set | val_set) & (seen | held_out)
+            assert not test_set & val_set, AFFORDANCES[label]
+
+
+def test_val_and_test_hand_written_sets_have_their_own_sentences_and_part_words():
+    assert templates.bank("handwritten", "val").phrasings is templates.HANDWRITTEN_VAL
+    assert templates.bank("handwritten", "test").phrasings is templates.HANDWRITTEN
+    assert templates.bank("held_out", "val").phrasings is templates.HELD_OUT
+    shared = [k for k, word in templates.VAL_PART_ALIASES.items() if word == templates.PART_ALIASES[k]]
+    assert not shared
+    val = templates.write(SUPPORT, "mug", "bottom", 6, np.random.default_rng(0), "handwritten", "val")
+    test = templates.write(SUPPORT, "mug", "bottom", 6, np.random.default_rng(0), "handwritten", "test")
+    assert not {w.text for w in val} & {w.text for w in test}
+    assert any("underside" in w.text for w in val) and not any("underside" in w.text for w in test)
 
 
 def test_every_bank_template_names_the_object_and_an_action_of_its_class_for_every_part():
@@ -48,14 +62,16 @@ def test_hand_written_phrasings_fill_for_every_part_and_some_name_no_part():
     for category, parts in PART_AFFORDANCES.items():
         for part, affordances in parts.items():
             for label in affordances:
-                for template in templates.HANDWRITTEN[label]:
-                    for why in ("",) + templates.purposes(category, label, part):
-                        text = templates.fill(template, category, part, why)
-                        assert "{" not in text and text[0].isupper() and text[-1] in ".?", text
+                for split in ("val", "test"):
+                    bank = templates.bank("handwritten", split)
+                    for template in bank.phrasings[label]:
+                        for why in ("",) + templates.purposes(category, label, part):
+                            text = templates.fill(template, category, part, why, bank.aliases)
+                            assert "{" not in text and text[0].isupper() and text[-1] in ".?", text
     for label in ACTIONS:
-        bank = templates.HANDWRITTEN[label]
-        assert any(not templates.names_part(t) for t in bank), AFFORDANCES[label]
-        assert any(t.endswith("?") for t in bank) and any("{alias}" in t for t in bank), AFFORDANCES[label]
+        for bank in (templates.HANDWRITTEN[label], templates.HANDWRITTEN_VAL[label]):
+            assert any(not templates.names_part(t) for t in bank), AFFORDANCES[label]
+            assert any(t.endswith("?") for t in bank) and any("{alias}" in t for t in bank), AFFORDANCES[label]
     assert templates.fill("Lift it, holding the {alias}.", "pot", "lid-knob", "") == \
         "Lift it, holding the knob on the lid."
     written = templates.write(WRAP_GRASP, "mug", "body", 6, np.random.default_rng(0), "handwritten")
@@ -210,7 +226,7 @@ def test_composed_instructions_never_repeat_a_held_out_or_hand_written_phrasing(
         for part, affordances in parts.items():
             for label in affordances:
                 evaluated = {templates.fill(t, category, part, why) for t in
-                             templates.HELD_OUT[label] + templates.HANDWRITTEN[label]
+                             templates.HELD_OUT[label] + templates.HANDWRITTEN[label] + templates.HANDWRITTEN_VAL[label]
                              for why in ("",) + templates.purposes(category, label, part)}
                 composed = [templates.compose(label, category, part, rng) for _ in range(30)]
                 assert not {w.text for w in composed} & evaluated
