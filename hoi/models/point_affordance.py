@@ -45,8 +45,10 @@ class Block(nn.Module):
 
 
 class PointAffordanceNet(nn.Module):
-    def __init__(self, dim: int = 64, geo_depth: int = 2, depth: int = 2, heads: int = 4, text_dim: int = 384):
+    def __init__(self, dim: int = 64, geo_depth: int = 2, depth: int = 2, heads: int = 4, text_dim: int = 384,
+                 text_tokens: bool = True):
         super().__init__()
+        self.text_tokens = text_tokens   # False: the patches attend to the pooled sentence embedding alone
         self.patch_embed = mlp(6, 32, dim)               # mini-PointNet on (offset to centre, normal)
         self.patch_pos = mlp(3, 64, dim)
         self.geometry = nn.ModuleList(Block(dim, heads, cross=False) for _ in range(geo_depth))
@@ -74,8 +76,11 @@ class PointAffordanceNet(nn.Module):
             x, xyz, normals, centre_xyz, nearest, weights = (
                 t.repeat_interleave(repeats, 0) for t in (x, xyz, normals, centre_xyz, nearest, weights))
         s = self.sentence_proj(sentence)[:, None]                            # (B, 1, D): the pooled sentence
-        text = torch.cat([s, self.text_proj(tokens)], 1)                     # (B, 1 + T, D)
-        pad = torch.cat([torch.zeros_like(token_mask[:, :1]), ~token_mask], 1)  # (B, 1 + T)
+        if self.text_tokens:
+            text = torch.cat([s, self.text_proj(tokens)], 1)                 # (B, 1 + T, D)
+            pad = torch.cat([torch.zeros_like(token_mask[:, :1]), ~token_mask], 1)  # (B, 1 + T)
+        else:
+            text, pad = s, torch.zeros_like(token_mask[:, :1])               # (B, 1, D), (B, 1)
         for block in self.fusion:
             x = block(x, text, pad)
         x = self.norm(x)
@@ -149,7 +154,8 @@ def load_network(weights_path, config: dict) -> PointAffordanceNet:
     """A trained network from its safetensors weights and its config (point_affordance's model/config.json)."""
     from safetensors.torch import load_file
 
-    net = PointAffordanceNet(config["dim"], config["geo_depth"], config["depth"], config["heads"], config["text_dim"])
+    net = PointAffordanceNet(config["dim"], config["geo_depth"], config["depth"], config["heads"], config["text_dim"],
+                             config["text_tokens"])
     net.load_state_dict(load_file(str(weights_path)))
     return net.eval()
 

@@ -46,9 +46,15 @@ class PointAffordanceParams:
     rotation: str = "yaw"
     """Training augmentation: a random rotation per object, "none", "yaw" (about the vertical axis) or
     "so3" (any), of points and normals together."""
+    text_tokens: bool = True
+    """Whether the patches attend to the instruction's token embeddings besides its pooled sentence
+    embedding (False: the sentence embedding alone, MiniLM's paraphrase-trained space)."""
     token_dropout: float = 0.0
     """Training augmentation: the probability that an instruction token is dropped (from the tokens the
     patches attend to and from the pooled sentence embedding alike)."""
+    sentence_noise: float = 0.0
+    """Training text augmentation: Gaussian noise of this norm (in expectation) added to the pooled
+    sentence embedding, then L2-normalised again (0.3 leaves a cosine of about 0.96 to the original)."""
     checkpoint_every: int = 250
     """Steps between training checkpoints (weights, optimiser, RNG): a killed run resumes from the last."""
     eval_batch_size: int = 32
@@ -72,6 +78,8 @@ class PointAffordanceParams:
             raise ValueError(f"rotation must be one of {', '.join(ROTATIONS)}, got {self.rotation!r}")
         if not 0 <= self.token_dropout < 1:
             raise ValueError(f"token_dropout must be in [0, 1), got {self.token_dropout}")
+        if self.sentence_noise < 0:
+            raise ValueError(f"sentence_noise must be ≥ 0, got {self.sentence_noise}")
         if not 0 <= self.focal_alpha <= 1 or self.focal_gamma < 0 or self.dice_weight < 0:
             raise ValueError(f"need 0 ≤ focal_alpha ≤ 1, focal_gamma ≥ 0, dice_weight ≥ 0; got "
                              f"{self.focal_alpha}, {self.focal_gamma}, {self.dice_weight}")

@@ -57,7 +57,7 @@ def save_model(ctx, model) -> None:
     p = ctx.params
     ctx.write_json(layout.CONFIG, {"dim": p.dim, "geo_depth": p.geo_depth, "depth": p.depth, "heads": p.heads,
                                    "groups": p.groups,
-                                   "group_size": p.group_size, "text_dim": 384})
+                                   "group_size": p.group_size, "text_dim": 384, "text_tokens": p.text_tokens})
 
 
 def write_maps(ctx, rows, maps) -> None:

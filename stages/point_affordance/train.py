@@ -13,7 +13,7 @@ from stages.point_affordance.data import batch, rotate
 
 
 def build(p) -> PointAffordanceNet:
-    return PointAffordanceNet(dim=p.dim, geo_depth=p.geo_depth, depth=p.depth, heads=p.heads)
+    return PointAffordanceNet(dim=p.dim, geo_depth=p.geo_depth, depth=p.depth, heads=p.heads, text_tokens=p.text_tokens)
 
 
 def learning_rate(p, step: int) -> float:
@@ -49,6 +49,16 @@ def drop_tokens(inputs: dict, rate: float, gen) -> dict:
     kept[:, 0] |= ~kept.any(1)
     pooled = (inputs["tokens"] * kept[..., None]).sum(1) / kept.sum(1, keepdim=True)   # (B, 384)
     return {**inputs, "token_mask": kept, "sentence": pooled / pooled.norm(dim=-1, keepdim=True).clamp_min(1e-9)}
+
+
+def perturb_sentence(inputs: dict, noise: float, gen) -> dict:
+    """Training text augmentation: the sentence embedding moved by Gaussian noise of expected norm
+    `noise` and put back on the unit sphere, so that nearby sentences (paraphrases) map alike."""
+    if noise <= 0:
+        return inputs
+    sentence = inputs["sentence"]                                                      # (B, 384)
+    moved = sentence + torch.randn(sentence.shape, generator=gen) * noise / sentence.shape[1] ** 0.5
+    return {**inputs, "sentence": moved / moved.norm(dim=-1, keepdim=True).clamp_min(1e-9)}
 
 
 def draw(by_object: dict[int, list[int]], p, gen) -> tuple[list[int], list[int]]:
@@ -95,7 +105,7 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
         xyz, normals = augment(objects, o, p, gen)
         inputs = batch(objects, embeddings, [rows[i] for i in idx], xyz=xyz, repeats=p.per_object)
         inputs["normals"] = normals
-        inputs = drop_tokens(inputs, p.token_dropout, gen)
+        inputs = perturb_sentence(drop_tokens(inputs, p.token_dropout, gen), p.sentence_noise, gen)
         P = xyz.shape[1]
         query = torch.rand(len(idx), P, generator=gen).argsort(1)[:, :min(p.train_points, P)]  # (B, S)
         truth = torch.gather(torch.from_numpy(gt[idx]), 1, query)

@@ -230,6 +230,35 @@ def test_token_dropout_drops_words_from_tokens_and_sentence_but_never_a_whole_in
     assert torch.allclose(torch.linalg.norm(dropped["sentence"], dim=1), torch.ones(64), atol=1e-5)
 
 
+def test_sentence_noise_moves_the_sentence_by_about_its_norm_on_the_unit_sphere_and_leaves_tokens():
+    from stages.point_affordance.train import perturb_sentence
+
+    sentence, tokens, mask = encode(["Grip the handle of the mug."] * 256, "hashing", 12, 256, Logger("t"))
+    inputs = {"tokens": torch.from_numpy(tokens.astype(np.float32)), "token_mask": torch.from_numpy(mask),
+              "sentence": torch.from_numpy(sentence)}
+    gen = torch.Generator().manual_seed(0)
+    assert perturb_sentence(inputs, 0.0, gen) is inputs
+    moved = perturb_sentence(inputs, 0.3, gen)
+    assert torch.allclose(torch.linalg.norm(moved["sentence"], dim=1), torch.ones(256), atol=1e-5)
+    cosine = (moved["sentence"] * inputs["sentence"]).sum(1)
+    assert 0.93 < float(cosine.mean()) < 0.98 and float(cosine.std()) > 0     # each row its own noise
+    assert moved["tokens"] is inputs["tokens"] and moved["token_mask"] is inputs["token_mask"]
+
+
+def test_without_text_tokens_the_map_depends_on_the_sentence_embedding_alone():
+    objects = toy_objects(1)
+    emb = encode(["Press the top.", "Press the top of it."], "hashing", 8, 2, Logger("t"))
+    sentence, tokens, mask = emb
+    same_sentence = (np.stack([sentence[0], sentence[0]]), tokens, mask)    # two token sets, one sentence
+    rows = [{"object_row": 0, "text_row": t} for t in (0, 1)]
+    torch.manual_seed(0)
+    for text_tokens in (True, False):
+        net = PointAffordanceNet(dim=32, geo_depth=1, depth=1, heads=4, text_tokens=text_tokens).eval()
+        with torch.no_grad():
+            maps = net(**data.batch(objects, same_sentence, rows))
+        assert torch.allclose(maps[0], maps[1], atol=1e-6) == (not text_tokens)
+
+
 def test_the_test_sets_carry_the_truth_with_the_points_and_a_model_without_rotations_fails_so3(tmp_path):
     from stages.point_affordance.evaluation import evaluate
 
