@@ -46,13 +46,16 @@ class PointAffordanceParams:
     rotation: str = "yaw"
     """Training augmentation: a random rotation per object, "none", "yaw" (about the vertical axis) or
     "so3" (any), of points and normals together."""
-    text_tokens: bool = True
+    text_tokens: bool = False
     """Whether the patches attend to the instruction's token embeddings besides its pooled sentence
-    embedding (False: the sentence embedding alone, MiniLM's paraphrase-trained space)."""
+    embedding (False: the sentence embedding alone, MiniLM's paraphrase-trained space). Val chooses by
+    the mean aIoU of its held-out-bank and hand-written phrasings (AMD EPYC, seed 0, 10000 steps): with
+    tokens 0.768 (held-out 0.868, hand-written 0.668), sentence alone 0.772 (0.816, 0.728), sentence
+    alone + sentence_noise 0.3 0.799 (0.860, 0.737)."""
     token_dropout: float = 0.0
     """Training augmentation: the probability that an instruction token is dropped (from the tokens the
     patches attend to and from the pooled sentence embedding alike)."""
-    sentence_noise: float = 0.0
+    sentence_noise: float = 0.3
     """Training text augmentation: Gaussian noise of this norm (in expectation) added to the pooled
     sentence embedding, then L2-normalised again (0.3 leaves a cosine of about 0.96 to the original)."""
     checkpoint_every: int = 250
