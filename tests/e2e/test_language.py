@@ -24,7 +24,10 @@ def test_every_classed_sample_has_its_instructions_and_every_text_an_embedding(s
     assert sum(r["phrasing"] == "seen" for r in rows) == params["per_sample"] * len(classed)
     assert sum(r["phrasing"] == "held_out" for r in rows) == \
         params["held_out_per_sample"] * sum(split[s] in ("val", "test") for s in classed)
-    assert {split[r["sample_id"]] for r in rows if r["phrasing"] == "handwritten"} <= {"test"}
+    handwritten = [r for r in rows if r["phrasing"] == "handwritten"]
+    assert {split[r["sample_id"]] for r in handwritten} <= {"val", "test"}
+    val_texts = {r["text"] for r in handwritten if split[r["sample_id"]] == "val"}
+    assert not val_texts & {r["text"] for r in handwritten if split[r["sample_id"]] == "test"}
     assert {r["phrasing"] for r in rows if split[r["sample_id"]] == "train"} == {"seen"}
     assert all(r["label"] == labels[r["sample_id"]][0] for r in rows)
     sentence, tokens, mask = layout.read_embeddings(a)

@@ -20,11 +20,13 @@ from tests.e2e.dag import REPO, artifact, graspline, store_copy
 from tests.helpers import kill_group, wait_for
 
 STAGES = ("pseudo_label", "instructions", "point_affordance")
+LAST_ROUND = "the last round"   # resolved from the uninterrupted run: last_training_round
 # (training stage, checkpoint folder, how many of its checkpoints trigger the kill)
 MOMENTS = {
-    # round 1 done (its last checkpoint is the round's end) and round 2 checkpointed: the rerun trains
-    # nothing of round 1 and must still report its final loss
-    "pseudo_label round 2": ("pseudo_label", "round-2", 1),
+    # the last round that trains checkpointed (LAST_ROUND); where that is round 2, round 1 is done (its
+    # last checkpoint is the round's end): the rerun trains nothing of round 1 and must still report its
+    # final loss
+    "pseudo_label last round": ("pseudo_label", LAST_ROUND, 1),
     # point_affordance past its second checkpoint: the rerun's loss window starts from the checkpoint's
     "point_affordance step 20": ("point_affordance", "train", 2),
 }
@@ -82,6 +84,14 @@ def test_figures_are_in_metrics_and_run_facts_in_the_manifest_timings(clean):
     assert all(f"round{r['round']}_seconds" in timings for r in rounds)
 
 
+def last_training_round(store: Path) -> int:
+    """The uninterrupted run's last pseudo_label round that trained: 2 where round 1 left samples
+    pending, 1 where its 3σ filter accepted them all (over the tiny world's handful of samples the
+    thresholds move with the CPU's floating point)."""
+    rounds = json.loads((artifact(store, "pseudo_label") / "rounds.json").read_text())["rounds"]
+    return max(r["round"] for r in rounds if r["epochs"])
+
+
 def checkpoints(store: Path, stage: str, name: str) -> list[Path]:
     return sorted(store.glob(f"{stage}/.partial/*/_checkpoints/{name}/step-*"))
 
@@ -90,6 +100,9 @@ def checkpoints(store: Path, stage: str, name: str) -> list[Path]:
 def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(ingested, clean, moment, tmp_path):
     reference = clean
     stage, name, count = MOMENTS[moment]
+    last_round = last_training_round(reference)
+    if name == LAST_ROUND:
+        name = f"round-{last_round}"
     store = trial_store(ingested, tmp_path / "store")
     proc = start("run", *STAGES, store=store)
     try:
@@ -108,8 +121,11 @@ def test_a_run_killed_inside_the_training_stages_resumes_to_the_same_bytes(inges
     timings = json.loads((artifact(store, stage) / "manifest.json").read_text())["timings"]
     if stage == "pseudo_label":
         rounds = json.loads((artifact(store, stage) / "rounds.json").read_text())["rounds"]
-        assert timings["round1_resumed_from_step"] == rounds[0]["steps"] > 0
-        assert timings["round2_resumed_from_step"] > 0
+        if last_round == 1:
+            assert timings["round1_resumed_from_step"] > 0
+        else:
+            assert timings["round1_resumed_from_step"] == rounds[0]["steps"] > 0
+            assert timings["round2_resumed_from_step"] > 0
     else:
         assert timings["train_resumed_from_step"] >= 20
 
