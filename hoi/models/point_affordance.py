@@ -2,7 +2,8 @@
 
 Point-BERT-style patches (FPS centres + kNN groups, a mini-PointNet per patch) pass through
 transformer blocks that alternate self-attention over patches with cross-attention from the patches
-to the instruction's text tokens (LASO's language-guided fusion); patch features are interpolated
+to the instruction (LASO's language-guided fusion): to its pooled sentence embedding, and with
+`text_tokens` to its token embeddings as well; patch features are interpolated
 back to every point (inverse-distance over the 3 nearest centres, PointNet++'s feature propagation),
 joined with the point's own coordinates and normal, and a per-point head gives the sigmoid's logit.
 """
@@ -46,7 +47,7 @@ class Block(nn.Module):
 
 class PointAffordanceNet(nn.Module):
     def __init__(self, dim: int = 64, geo_depth: int = 2, depth: int = 2, heads: int = 4, text_dim: int = 384,
-                 text_tokens: bool = True):
+                 text_tokens: bool = False):
         super().__init__()
         self.text_tokens = text_tokens   # False: the patches attend to the pooled sentence embedding alone
         self.patch_embed = mlp(6, 32, dim)               # mini-PointNet on (offset to centre, normal)
