@@ -199,10 +199,16 @@ def host() -> dict:
 
 
 def cpu_model() -> str:
+    """The model name with its family and model numbers: virtual machines may report one name ("AMD
+    EPYC") for CPU generations whose vector units round floats differently."""
     try:
+        fields = {}
         for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
+            key, _, value = line.partition(":")
+            fields.setdefault(key.strip(), value.strip())
+        if "model name" in fields:
+            numbers = ", ".join(f"{name} {fields[name]}" for name in ("cpu family", "model") if name in fields)
+            return f"{fields['model name']} ({numbers})" if numbers else fields["model name"]
     except OSError:
         pass
     return platform.processor() or platform.machine()
