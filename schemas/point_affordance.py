@@ -1,7 +1,10 @@
 """The point_affordance artifact: a text-conditioned per-point affordance model and its maps.
 
     model/point_affordance.safetensors  the trained network's weights (hoi/models/point_affordance.py)
-    model/config.json                   the network's size params, so a reader can rebuild it
+    model/config.json                   the network's size params, so a reader can rebuild it, and how it
+                                        reads an instruction (text_tokens, text_snap, text_snap_temperature)
+    model/text_bank.safetensors         "sentences": (N, 384) float32, the sentence embeddings of the
+                                        training instructions, which an instruction is snapped towards
     maps/maps.parquet                   one row per (sample, instruction) of an action class (MAP_COLUMNS);
                                         row = row in maps.npy
     maps/maps.npy                       (n_maps, P) float32 per-point affordance probability, points in the
@@ -32,6 +35,7 @@ from schemas.outputs import Array, File, Table
 
 WEIGHTS = "model/point_affordance.safetensors"
 CONFIG = "model/config.json"
+TEXT_BANK = "model/text_bank.safetensors"
 MAPS_TABLE = "maps/maps.parquet"
 MAPS = "maps/maps.npy"
 EVAL_TABLE = "evaluation/items.parquet"
@@ -53,6 +57,7 @@ EVAL_COLUMNS = {
 OUTPUTS = (
     File(WEIGHTS),
     File(CONFIG),
+    File(TEXT_BANK),
     Table(MAPS_TABLE, MAP_COLUMNS),
     Array(MAPS, "float32", 2),
     Table(EVAL_TABLE, EVAL_COLUMNS, nan_allowed=("aiou", "auc", "sim", "mae")),

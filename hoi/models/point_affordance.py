@@ -151,6 +151,21 @@ def patches(cloud: np.ndarray, M: int, K: int):
     return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
 
 
+def snap_to_bank(sentence: np.ndarray, bank: np.ndarray, k: int, temperature: float) -> np.ndarray:
+    """The instruction retrieved among the training instructions: each sentence embedding (n, 384), unit,
+    replaced by Σ_j w_j b_j / ‖Σ_j w_j b_j‖ over its k nearest bank sentences b_j (bank (N, 384), unit),
+    w = softmax_j(cos(s, b_j) / temperature); k = 0 returns the sentences unchanged."""
+    if k <= 0 or not len(bank):
+        return sentence
+    k = min(k, len(bank))
+    cos = sentence @ bank.T                                                 # (n, N)
+    top = np.argsort(-cos, axis=1, kind="stable")[:, :k]                    # (n, k)
+    near = np.take_along_axis(cos, top, 1)
+    w = np.exp((near - near.max(1, keepdims=True)) / temperature)
+    mean = np.einsum("nk,nkd->nd", w / w.sum(1, keepdims=True), bank[top])  # (n, 384)
+    return (mean / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-9)).astype(np.float32)
+
+
 def load_network(weights_path, config: dict) -> PointAffordanceNet:
     """A trained network from its safetensors weights and its config (point_affordance's model/config.json)."""
     from safetensors.torch import load_file
@@ -161,11 +176,20 @@ def load_network(weights_path, config: dict) -> PointAffordanceNet:
     return net.eval()
 
 
-def affordance_map(net: PointAffordanceNet, config: dict, points: np.ndarray, normals: np.ndarray,
+def load_text_bank(path) -> np.ndarray:
+    """(N, 384) float32: the sentence embeddings of the instructions the network was trained on."""
+    from safetensors.numpy import load_file
+
+    return load_file(str(path))["sentences"]
+
+
+def affordance_map(net: PointAffordanceNet, config: dict, bank: np.ndarray, points: np.ndarray, normals: np.ndarray,
                    sentence: np.ndarray, tokens: np.ndarray, token_mask: np.ndarray) -> np.ndarray:
     """(P,) float32 probability per point that it affords what the instruction asks, for one cloud
     (points (P, 3) in any units, normalised here; normals (P, 3)) and one instruction's embedding
-    (sentence (384,), tokens (T, 384), token_mask (T,))."""
+    (sentence (384,), tokens (T, 384), token_mask (T,)), its sentence snapped to the training bank
+    (N, 384) as config's text_snap and text_snap_temperature say."""
+    sentence = snap_to_bank(sentence[None], bank, config["text_snap"], config["text_snap_temperature"])[0]
     xyz = normalise(points[None].astype(np.float32))[0]
     centres, groups, nearest, weights = patches(xyz, min(config["groups"], len(xyz)),
                                                 min(config["group_size"], len(xyz)))

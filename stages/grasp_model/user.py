@@ -129,12 +129,13 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
 
 def predict_map(artifacts, user: UserObject, text: tuple) -> np.ndarray:
     """(P,) the affordance network's map of the instruction (text: its embedding) on the user's points."""
-    from hoi.models.point_affordance import affordance_map, load_network
+    from hoi.models.point_affordance import affordance_map, load_network, load_text_bank
 
     folder = artifacts["point_affordance"].path
     config = json.loads((folder / "model/config.json").read_text())
     net = load_network(folder / "model/point_affordance.safetensors", config)
-    return affordance_map(net, config, user.points, user.normals, *text)
+    return affordance_map(net, config, load_text_bank(folder / "model/text_bank.safetensors"), user.points,
+                          user.normals, *text)
 
 
 def embed(instructions_path: Path, instruction: str):

@@ -58,6 +58,14 @@ class PointAffordanceParams:
     sentence_noise: float = 0.3
     """Training text augmentation: Gaussian noise of this norm (in expectation) added to the pooled
     sentence embedding, then L2-normalised again (0.3 leaves a cosine of about 0.96 to the original)."""
+    text_snap: int = 3
+    """At inference, an instruction's sentence embedding is replaced by the softmax-weighted mean of its
+    text_snap nearest training sentences (cosine; 0: used as it is), so that a phrasing the network never
+    saw conditions it like the training instructions it means. Val's held-out + hand-written mean aIoU
+    (AMD EPYC, the same weights of seeds 0 / 1): off 0.785 / 0.776, nearest alone 0.810 / 0.806,
+    3 at 0.05 0.818 / 0.817, 10 at 0.05 0.808 / 0.801, 10 at 0.02 0.810 / 0.813."""
+    text_snap_temperature: float = 0.05
+    """Temperature of that softmax over the cosines (small: the nearest sentence alone)."""
     checkpoint_every: int = 250
     """Steps between training checkpoints (weights, optimiser, RNG): a killed run resumes from the last."""
     eval_batch_size: int = 32
@@ -81,6 +89,9 @@ class PointAffordanceParams:
             raise ValueError(f"rotation must be one of {', '.join(ROTATIONS)}, got {self.rotation!r}")
         if not 0 <= self.token_dropout < 1:
             raise ValueError(f"token_dropout must be in [0, 1), got {self.token_dropout}")
+        if self.text_snap < 0 or self.text_snap_temperature <= 0:
+            raise ValueError(f"need text_snap ≥ 0 and text_snap_temperature > 0, got {self.text_snap}, "
+                             f"{self.text_snap_temperature}")
         if self.sentence_noise < 0:
             raise ValueError(f"sentence_noise must be ≥ 0, got {self.sentence_noise}")
         if not 0 <= self.focal_alpha <= 1 or self.focal_gamma < 0 or self.dice_weight < 0:

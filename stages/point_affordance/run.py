@@ -1,12 +1,14 @@
 """point_affordance: train on the train split's (object, seen-phrasing instruction) pairs, map every
-instruction, evaluate on unseen instances (val and test splits) with seen, held-out and hand-written
-phrasings and in random poses, per category and per action, probe with wrong instructions."""
+instruction (its sentence snapped towards the training sentences nearest it), evaluate on unseen
+instances (val and test splits) with seen, held-out and hand-written phrasings and in random poses,
+per category and per action, probe with wrong instructions."""
 from __future__ import annotations
 
 import time
 
 import numpy as np
 
+from hoi.models.point_affordance import snap_to_bank
 from schemas import point_affordance as layout
 from schemas.instructions import read_embeddings, read_instructions
 from schemas.outputs import arrow_schema
@@ -30,7 +32,9 @@ def run(ctx):
 
     model, stats = train(ctx, objects, embeddings, [rows[i] for i in train_idx], gt[train_idx])
     ctx.metrics.update(stats)
-    save_model(ctx, model)
+    bank = embeddings[0][sorted({rows[i]["text_row"] for i in train_idx})]
+    save_model(ctx, model, bank)
+    embeddings = (snap_to_bank(embeddings[0], bank, p.text_snap, p.text_snap_temperature), *embeddings[1:])
     t0 = time.perf_counter()
     maps = predict(model, objects, embeddings, rows, p.eval_batch_size, ctx.log)
     ctx.timings["inference_ms_per_map"] = 1000 * (time.perf_counter() - t0) / max(len(rows), 1)
@@ -49,15 +53,19 @@ def run(ctx):
             f"{ctx.metrics.get('test_so3_aiou', float('nan')):.3f} ({len(items)} scored pairs)")
 
 
-def save_model(ctx, model) -> None:
+def save_model(ctx, model, bank: np.ndarray) -> None:
+    """The weights, the config a reader rebuilds the network from, and the training sentences' bank."""
+    import safetensors.numpy
     from safetensors.torch import save_file
 
     (ctx.out / layout.WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(ctx.out / layout.WEIGHTS))
+    safetensors.numpy.save_file({"sentences": np.ascontiguousarray(bank, np.float32)}, str(ctx.out / layout.TEXT_BANK))
     p = ctx.params
     ctx.write_json(layout.CONFIG, {"dim": p.dim, "geo_depth": p.geo_depth, "depth": p.depth, "heads": p.heads,
-                                   "groups": p.groups,
-                                   "group_size": p.group_size, "text_dim": 384, "text_tokens": p.text_tokens})
+                                   "groups": p.groups, "group_size": p.group_size, "text_dim": 384,
+                                   "text_tokens": p.text_tokens, "text_snap": p.text_snap,
+                                   "text_snap_temperature": p.text_snap_temperature})
 
 
 def write_maps(ctx, rows, maps) -> None:

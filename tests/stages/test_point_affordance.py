@@ -279,3 +279,42 @@ def test_the_test_sets_carry_the_truth_with_the_points_and_a_model_without_rotat
     assert m["test_so3_aiou"] < m["test_aiou"] - 0.2, m
     items = pq.read_table(out / layout.EVAL_TABLE).to_pylist()
     assert [i["test_set"] for i in items] == ["seen"] * 8 + ["unseen_phrasing"] * 8 + ["yaw"] * 8 + ["so3"] * 8
+
+
+def test_snapping_retrieves_the_nearest_training_sentences_and_is_off_at_k_0():
+    from hoi.models.point_affordance import snap_to_bank
+
+    rng = np.random.default_rng(0)
+    bank = rng.normal(size=(6, 384)).astype(np.float32)
+    bank /= np.linalg.norm(bank, axis=1, keepdims=True)
+    near_first = bank[0] + 0.3 * bank[1]                     # nearest bank[0], then bank[1]
+    query = np.stack([bank[2], near_first / np.linalg.norm(near_first)]).astype(np.float32)
+    assert snap_to_bank(query, bank, 0, 0.05) is query
+    np.testing.assert_allclose(snap_to_bank(query, bank, 1, 0.05), bank[[2, 0]], atol=1e-6)
+    soft = snap_to_bank(query, bank, 2, 10.0)                # a hot softmax: about the mean of the two nearest
+    both = bank[0] + bank[1]
+    assert float(soft[1] @ both / np.linalg.norm(both)) > 0.99
+    np.testing.assert_allclose(np.linalg.norm(soft, axis=1), 1, atol=1e-6)
+    cold = snap_to_bank(query, bank, 6, 1e-3)                # a cold one: the nearest alone
+    np.testing.assert_allclose(cold, bank[[2, 0]], atol=1e-5)
+
+
+def test_a_snapped_phrasing_maps_like_the_training_sentence_it_is_nearest():
+    from hoi.models.point_affordance import affordance_map
+
+    objects = toy_objects(1)
+    sentence, tokens, mask = encode(["Press the top of the ball.", "Support the ball from below.",
+                                     "Could you press on the ball's top?"], "hashing", 8, 2, Logger("t"))
+    torch.manual_seed(0)
+    net = PointAffordanceNet(dim=32, geo_depth=1, depth=1, heads=4).eval()
+    config = {"groups": 16, "group_size": 24, "text_snap": 1, "text_snap_temperature": 0.05}
+    bank = sentence[:2]
+    nearest = int(np.argmax(bank @ sentence[2]))
+
+    def mapped(row, cfg):
+        return affordance_map(net, cfg, bank, objects.xyz[0], objects.normals[0], sentence[row], tokens[row],
+                              mask[row])
+
+    np.testing.assert_allclose(mapped(2, config), mapped(nearest, config), atol=1e-6)
+    unsnapped = mapped(2, {**config, "text_snap": 0})
+    assert not np.allclose(unsnapped, mapped(nearest, config), atol=1e-4)
