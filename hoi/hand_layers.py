@@ -62,6 +62,11 @@ class ShadowHandLayer:
         return (-self.hand.signed_distance(object_points, hand.link_poses, forearm=False)).clamp(min=0)
 
     @staticmethod
+    def translate(params: torch.Tensor, offsets: torch.Tensor) -> torch.Tensor:
+        """The same hands moved by offsets (B, 3)."""
+        return torch.cat([params[:, :3] + offsets, params[:, 3:]], 1)
+
+    @staticmethod
     def rotate(params: torch.Tensor, rotations: torch.Tensor) -> torch.Tensor:
         """The same hands with the world turned by rotations (B, 3, 3) about the origin."""
         trans = (rotations @ params[:, :3, None])[..., 0]

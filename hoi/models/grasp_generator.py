@@ -111,6 +111,17 @@ class ObjectText(nn.Module):
                          torch.cat([per_point.max(dim=1).values, sentence], -1))
 
 
+def frame_origin(points: torch.Tensor, affordance: torch.Tensor, centre: str) -> torch.Tensor:
+    """Where the generator's frame has its origin, (B, 3) in the object frame: the affordance map's
+    weighted centroid ("affordance": the hand is learnt relative to the region it should touch, so a
+    part's position on an unseen object is read from the map, not guessed from the shape), else the
+    object's own origin ("object"). points (B, N, 3), affordance (B, N) in [0, 1]."""
+    if centre == "object":
+        return torch.zeros(len(points), 3, dtype=points.dtype, device=points.device)
+    weights = affordance.clamp_min(0) + 1e-6                                    # an empty map: the mean
+    return (weights[..., None] * points).sum(1) / weights.sum(1)[:, None]
+
+
 # --- the latent DDPM --------------------------------------------------------------------------------
 class NoiseSchedule:
     """Linear β from beta_start to beta_end over T steps; ᾱ_t = Π_{s ≤ t} (1 − β_s), t = 0 … T − 1."""

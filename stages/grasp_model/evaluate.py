@@ -8,7 +8,7 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from hoi.models.grasp_generator import GraspGenerator
+from hoi.models.grasp_generator import GraspGenerator, frame_origin
 from hoi.objects.upright import random_rotations
 from schemas.taxonomy import AFFORDANCES, HOLDING_ACTIONS
 from stages.grasp_model.data import Condition, Grasps, Instructions, Objects
@@ -33,8 +33,9 @@ def object_judge(objects: Objects, o: int, hand, limits) -> ObjectJudge:
 
 
 def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Instructions, conds: list[Condition],
-                     per_condition: int, turn: torch.Tensor | None):
-    """f for `per_condition` copies of each condition (object turned by `turn` (3, 3) when given)."""
+                     per_condition: int, turn: torch.Tensor | None, centre: str):
+    """f for `per_condition` copies of each condition (object turned by `turn` (3, 3) when given), in the
+    generator's frame, and that frame's origin (B, 3) in the (turned) object's."""
     o = np.repeat([c.object_row for c in conds], per_condition)
     rows = [c.instruction for c in conds for _ in range(per_condition)]
     points = torch.from_numpy(objects.points[o][:, objects.subset])
@@ -42,11 +43,14 @@ def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Inst
     if turn is not None:
         points, normals = points @ turn.T, normals @ turn.T
     text = np.array([r["text_row"] for r in rows])
+    maps = torch.from_numpy(instructions.maps[[r["map_row"] for r in rows]])
+    origin = frame_origin(points, maps, centre)
     with torch.no_grad():
-        return model.condition(points, normals, torch.from_numpy(instructions.maps[[r["map_row"] for r in rows]]),
-                               torch.from_numpy(instructions.tokens[text].astype(np.float32)),
-                               torch.from_numpy(instructions.token_mask[text]),
-                               torch.from_numpy(instructions.sentence[text]))
+        condition = model.condition(points - origin[:, None], normals, maps,
+                                    torch.from_numpy(instructions.tokens[text].astype(np.float32)),
+                                    torch.from_numpy(instructions.token_mask[text]),
+                                    torch.from_numpy(instructions.sentence[text]))
+    return condition, origin
 
 
 def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Condition], judges: dict,
@@ -68,8 +72,9 @@ def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Con
     for o, mine in sorted(by_object.items()):
         turn = random_rotations(1, "yaw", gen)[0] if yaw else None
         t0 = time.perf_counter()
-        condition = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition, turn)
-        params = model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust)
+        condition, origin = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition, turn,
+                                             p.centre)
+        params = layer.translate(model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust), origin)
         if turn is not None:
             params = layer.rotate(params, turn.T.expand(len(params), 3, 3))
         hand = layer(params)

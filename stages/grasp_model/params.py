@@ -39,6 +39,12 @@ class GraspModelParams:
     nearly clean estimate."""
     rotation: str = "yaw"
     """Training augmentation: each object turned with its grasp about +z ("yaw") or not ("none")."""
+    centre: str = "affordance"
+    """The frame the generator works in: the object and its hands moved so that the instruction's
+    affordance map's weighted centroid is the origin ("affordance"), or the object's own ("object")."""
+    autoencoder_jitter: float = 0.3
+    """The autoencoder also learns hands near the data's: each training hand's parameters are moved by
+    N(0, (jitter · their spread)²) (0: the data's hands only; 1505 of them are learnt by heart)."""
     # Loss weights. Lengths are in cm. FastGrasp's released OakInk weights [chamfer 1, param 0.1, cmap
     # 1000, penetr 10, consist 10] are for metres: a length term's weight is /100 in cm (cmap 1000 → 10,
     # penetr 10 → 0.1 per point-depth; ours sums depths over 256 object points, so 0.1 stays). The
@@ -85,5 +91,9 @@ class GraspModelParams:
             raise ValueError(f"condition_dropout must be in [0, 1), got {self.condition_dropout}")
         if self.rotation not in ("none", "yaw"):
             raise ValueError(f"rotation must be none or yaw, got {self.rotation!r}")
+        if self.centre not in ("affordance", "object"):
+            raise ValueError(f"centre must be affordance or object, got {self.centre!r}")
+        if self.autoencoder_jitter < 0:
+            raise ValueError(f"autoencoder_jitter must be ≥ 0, got {self.autoencoder_jitter}")
         if not 0 < self.dam_max_t <= 1000:
             raise ValueError(f"dam_max_t must be in (0, 1000], got {self.dam_max_t}")

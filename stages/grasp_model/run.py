@@ -32,7 +32,7 @@ def run(ctx):
     for model_name, count in sorted(grasps.left_out.items()):
         ctx.log(f"left out {count} samples of hand model {model_name}: no kinematic layer")
         ctx.metrics[f"samples_left_out_{model_name}"] = count
-    sampler = Sampler(objects, grasps, instructions, layer, p.rotation)
+    sampler = Sampler(objects, grasps, instructions, layer, p.rotation, p.centre)
     if not len(sampler):
         raise ValueError(f"{ctx.upstream['instructions'].path}: no seen-phrasing instruction of a train-split grasp "
                          "of the 8 actions; nothing to train on")
@@ -140,10 +140,12 @@ def save_model(ctx, model, layer, guidance: float, objects, ingest_hand_points: 
     ctx.write_json(layout.CONFIG, {"generator": model.config.to_json(), "hand_model": layer.name,
                                    "hand_points": ctx.params.hand_points, "object_points": ctx.params.object_points,
                                    "ddim_steps": ctx.params.ddim_steps, "guidance": guidance,
+                                   "centre": ctx.params.centre,
                                    "ingest_points": int(objects.points.shape[1]),
                                    "ingest_hand_points": ingest_hand_points,
                                    "limits": [limits.max_penetration_cm3, limits.max_displacement_cm],
-                                   "frame": "the object's own frame (ingest's), metres, +z up"})
+                                   "frame": "the object's own frame (ingest's), metres, +z up; the generator's "
+                                            "origin moved to `centre` (hoi.models.grasp_generator.frame_origin)"})
 
 
 def write_grasps(ctx, rows: list[dict]) -> None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from hoi.models.grasp_generator import GeneratorConfig, GraspGenerator
+from hoi.models.grasp_generator import GeneratorConfig, GraspGenerator, frame_origin
 from hoi.objects.upright import random_rotations
 from stages.grasp_model.losses import LossWeights, chamfer, dam_objective, param_loss
 
@@ -19,8 +19,8 @@ WINDOW = 50   # a phase's *_final figures: the mean over its last WINDOW steps
 
 @dataclass
 class Batch:
-    params: torch.Tensor      # (B, D) data grasps, object frame (turned with the object)
-    points: torch.Tensor      # (B, N, 3) object points
+    params: torch.Tensor      # (B, D) data grasps in the generator's frame (turned and moved with the object)
+    points: torch.Tensor      # (B, N, 3) object points in the generator's frame
     normals: torch.Tensor     # (B, N, 3)
     maps: torch.Tensor        # (B, N) the instruction's affordance map
     tokens: torch.Tensor      # (B, T, 384)
@@ -30,16 +30,17 @@ class Batch:
 
 class Sampler:
     """Training pairs (a train-split grasp, one of its seen-phrasing instructions), drawn uniformly,
-    each object turned with its grasp by a random yaw (`rotation`)."""
+    each object turned with its grasp by a random yaw (`rotation`), then both moved to the generator's
+    frame (`centre`, hoi.models.grasp_generator.frame_origin)."""
 
-    def __init__(self, objects, grasps, instructions, layer, rotation: str):
+    def __init__(self, objects, grasps, instructions, layer, rotation: str, centre: str):
         index = {s: i for i, s in enumerate(grasps.sample_ids)}
         self.pairs = np.array([(index[r["sample_id"]], k) for k, r in enumerate(instructions.rows)
                                if r["split"] == "train" and r["phrasing"] == "seen" and r["sample_id"] in index
                                and grasps.split[index[r["sample_id"]]] == "train"
                                and grasps.label[index[r["sample_id"]]] == r["label"]], dtype=np.int64).reshape(-1, 2)
         self.objects, self.grasps, self.instructions, self.layer = objects, grasps, instructions, layer
-        self.rotation = rotation
+        self.rotation, self.centre = rotation, centre
         self.points = torch.from_numpy(objects.points[:, objects.subset])
         self.normals = torch.from_numpy(objects.normals[:, objects.subset])
         self.params = torch.from_numpy(grasps.params)
@@ -53,9 +54,11 @@ class Sampler:
         o = torch.from_numpy(self.grasps.object_row[grasp])
         turn = random_rotations(size, self.rotation, gen)                            # (B, 3, 3)
         text = np.array([r["text_row"] for r in rows])
-        return Batch(self.layer.rotate(self.params[grasp], turn), self.points[o] @ turn.transpose(1, 2),
-                     self.normals[o] @ turn.transpose(1, 2),
-                     torch.from_numpy(self.instructions.maps[[r["map_row"] for r in rows]]),
+        points = self.points[o] @ turn.transpose(1, 2)
+        maps = torch.from_numpy(self.instructions.maps[[r["map_row"] for r in rows]])
+        origin = frame_origin(points, maps, self.centre)                             # (B, 3)
+        params = self.layer.translate(self.layer.rotate(self.params[grasp], turn), -origin)
+        return Batch(params, points - origin[:, None], self.normals[o] @ turn.transpose(1, 2), maps,
                      torch.from_numpy(self.instructions.tokens[text].astype(np.float32)),
                      torch.from_numpy(self.instructions.token_mask[text]),
                      torch.from_numpy(self.instructions.sentence[text]))
@@ -86,12 +89,12 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
     stats = {}
 
     def autoencoder_step(gen):
-        batch = sampler.draw(p.batch_size, gen)
         with torch.no_grad():
-            gt = layer(batch.params)
+            params = jittered(layer, sampler.draw(p.batch_size, gen).params, p.autoencoder_jitter * model.param_std, gen)
+            gt = layer(params)
         pred_std = model.decoder(model.encoder(gt.points))
         pred = layer(pred_std * model.param_std + model.param_mean)
-        terms = {"param": param_loss(pred_std, standardised(model, batch.params)).mean(),
+        terms = {"param": param_loss(pred_std, standardised(model, params)).mean(),
                  "chamfer": chamfer(pred.points, gt.points).mean()}
         return weights.param * terms["param"] + weights.chamfer * terms["chamfer"], terms
 
@@ -133,6 +136,15 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
 
     stats |= phase(ctx, "dam", p.dam_steps, model, [model.dam], dam_step)
     return model, stats
+
+
+def jittered(layer, params: torch.Tensor, spread: torch.Tensor, gen: torch.Generator) -> torch.Tensor:
+    """Hands near the given ones: parameters moved by N(0, spread²) (spread (D,)), read back through the
+    layer so that the joints stay within their limits and the rotation stays a rotation."""
+    if not bool((spread > 0).any()):
+        return params
+    hand = layer(params + spread * torch.randn(params.shape, generator=gen))
+    return layer.params_from_hand(hand.trans, hand.rot, hand.q)
 
 
 def standardised(model: GraspGenerator, params: torch.Tensor) -> torch.Tensor:

@@ -94,6 +94,7 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
     """Generate and judge `n` grasps; write them under `out`; return one verdict line per grasp."""
     import torch
 
+    from hoi.models.grasp_generator import frame_origin
     from schemas.taxonomy import affordance_id
 
     instruction = (instruction or "").strip()
@@ -115,12 +116,14 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
     affordance = predict_map(artifacts, user, (sentence, tokens, token_mask))
     model, layer = load_generator(artifacts["grasp_model"].path, config)
     subset = even_subset(len(user.points), config["object_points"])
+    points, normals, maps, tokens, token_mask, sentence = (torch.from_numpy(a).expand(n, *a.shape) for a in (
+        user.points[subset], user.normals[subset], affordance[subset].astype(np.float32), tokens, token_mask,
+        sentence))
+    origin = frame_origin(points, maps, config["centre"])
     with torch.no_grad():
-        condition = model.condition(*(torch.from_numpy(a).expand(n, *a.shape) for a in (
-            user.points[subset], user.normals[subset], affordance[subset].astype(np.float32), tokens, token_mask,
-            sentence)))
-        params = model.sample(condition, config["ddim_steps"], config["guidance"],
-                              torch.Generator().manual_seed(0))
+        condition = model.condition(points - origin[:, None], normals, maps, tokens, token_mask, sentence)
+        params = layer.translate(model.sample(condition, config["ddim_steps"], config["guidance"],
+                                              torch.Generator().manual_seed(0)), origin)
         hand = layer(params)
     verdicts = judge_user_grasps(artifacts, user, affordance, hand, wanted)
     write_output(out, user, affordance, params.numpy(), hand.points.numpy(), verdicts, instruction, mesh_path)
