@@ -67,6 +67,13 @@ class ExecuteParams:
     squeeze: float = 0.2
     """Close past the target: finger joints (1 + squeeze) q_target (DexGraspNet pushes its contacts 1 mm in;
     scaling each joint from the flat hand squeezes flexion and leaves a joint the grasp hardly moves)."""
+    press_m: float = 0.01
+    """Contact classes that touch with a placed palm or finger (Press, Support, Lever): during the close the
+    palm also advances this far past the target along its inward normal, as `squeeze` presses a closing
+    finger past its contact. The judge counts a hand within 5 mm of the surface as touching; PyBullet
+    only one that touches (val, 120 data grasps of the contact classes, 0 → 5 → 10 mm: Press 28 → 35 → 37
+    of 40, Support 34 → 38 → 38 of 40, Lever 14 → 13 → 14 of 15; Twist, whose fingertips close onto
+    the part, 19 → 17 → 16 of 25, so Twist is not pressed)."""
     lift_m: float = 0.20
     """Holding and hooking classes: the wrist rises this far (UniDexGrasp's goal: 0.2 m)."""
     lift_s: float = 1.0
@@ -96,7 +103,8 @@ class ExecuteParams:
         for name in ("approach_s", "close_s", "lift_s", "hold_s", "record_hz", "lift_m"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        if self.settle_s < 0 or self.squeeze < 0:
-            raise ValueError(f"settle_s and squeeze must be ≥ 0, got {self.settle_s}, {self.squeeze}")
+        if self.settle_s < 0 or self.squeeze < 0 or self.press_m < 0:
+            raise ValueError(f"settle_s, squeeze and press_m must be ≥ 0, got {self.settle_s}, {self.squeeze}, "
+                             f"{self.press_m}")
         if self.contact_success_s > self.hold_s:
             raise ValueError(f"contact_success_s ({self.contact_success_s}) cannot exceed hold_s ({self.hold_s})")

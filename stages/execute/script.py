@@ -2,7 +2,7 @@
 
     pre-grasp (target palm backed off along its outward normal, fingers open)
       → approach → close (past the target joints: `squeeze`) → lift 20 cm → hold      holding, hooking
-      → approach → close → hold                                                      contact classes
+      → approach → close (Press, Support, Lever: the palm `press_m` on) → hold          contact classes
 
 The script gives, at every control tick, a palm pose and joint targets; a learned policy adds residuals
 to them (`Episode.tick(residual)`), so the script and the policy run the same scene and the same checks.
@@ -15,12 +15,13 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from schemas.taxonomy import HANDLE_GRASP, LIFT, PULL, WRAP_GRASP
+from schemas.taxonomy import HANDLE_GRASP, LEVER, LIFT, PRESS, PULL, SUPPORT, WRAP_GRASP
 from stages.execute import params as constants
 from stages.execute.params import ExecuteParams
 from stages.execute.scene import TableScene, palm_keypoints
 
 LIFTED_ACTIONS = (HANDLE_GRASP, WRAP_GRASP, LIFT, PULL)  # holding and hooking classes: success is a lift
+PRESSED_ACTIONS = (PRESS, SUPPORT, LEVER)  # contact classes that touch with a placed palm or finger
 WRIST_JOINTS = 2  # WRJ1, WRJ0 come first in ShadowHand.joint_names: they place the palm, not the fingers
 
 
@@ -80,6 +81,7 @@ class Episode:
         self.q_open = target.q.copy()
         self.q_open[WRIST_JOINTS:] *= params.preshape
         self.lifted = target.action in LIFTED_ACTIONS
+        self.press_m = params.press_m if target.action in PRESSED_ACTIONS else 0.0
         self.pregrasp = self._pregrasp()
         self.schedule = [("approach", params.approach_s), ("close", params.close_s)]
         self.schedule += [("lift", params.lift_s)] if self.lifted else []
@@ -131,10 +133,13 @@ class Episode:
             q = self.q_open
         elif name == "close":
             q = (1 - u) * self.q_open + u * self.q_close
+            palm[:3, 3] -= u * self.press_m * self.grasp[:3, 1]
         elif name == "lift":
             palm[2, 3] += u * self.params.lift_m
         elif self.lifted:  # hold, lifted
             palm[2, 3] += self.params.lift_m
+        else:  # hold, contact classes
+            palm[:3, 3] -= self.press_m * self.grasp[:3, 1]
         return name, palm, q
 
     def tick(self, residual: tuple[np.ndarray, np.ndarray] | None = None, reward: float | None = None) -> None:

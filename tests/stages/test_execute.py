@@ -81,6 +81,21 @@ def test_a_contact_class_succeeds_on_the_instructed_part_and_fails_on_another(mu
     assert not elsewhere.success and elsewhere.part_contact_s < FAST.contact_success_s
 
 
+def test_placed_contact_classes_press_the_palm_past_the_target_and_lifted_ones_do_not(mug):
+    model, _, scene = mug
+    placement = stable_placements(model.mesh, constants.STABLE_POSES)[0]
+    support, handle = target_of(mug, "mug-l000-010"), target_of(mug, "mug-l000-007")
+    pressed = Episode(scene, support, placement, replace(FAST, press_m=0.01))
+    _, palm, _ = pressed.command(pressed.duration_s)                       # the hold
+    inward = -pressed.grasp[:3, 1]                                           # the palm's inward normal
+    assert np.allclose(palm[:3, 3] - pressed.grasp[:3, 3], 0.01 * inward, atol=1e-9)
+    unpressed = Episode(scene, support, placement, replace(FAST, press_m=0.0))
+    assert np.allclose(unpressed.command(unpressed.duration_s)[1][:3, 3], unpressed.grasp[:3, 3])
+    lifted = Episode(scene, handle, placement, replace(FAST, press_m=0.01))
+    _, palm, _ = lifted.command(lifted.duration_s)
+    assert np.allclose(palm[:3, 3], lifted.grasp[:3, 3] + [0, 0, FAST.lift_m], atol=1e-9)
+
+
 def test_a_nan_or_out_of_limit_target_is_refused_naming_the_episode(mug):
     model, layer, _ = mug
     target = target_of(mug, "mug-l000-007")
