@@ -52,7 +52,6 @@ class Grasps:
     object_row: np.ndarray      # (S,)
     label: np.ndarray           # (S,)
     split: np.ndarray           # (S,) str
-    hand_model: str
     params: np.ndarray          # (S, param_dim) float32 in the object frame
     left_out: Counter = field(default_factory=Counter)   # hand model -> samples without a layer
 
@@ -118,7 +117,7 @@ def load_grasps(ingest: Path, pseudo_label: Path, objects: Objects, layer) -> Gr
         raise ValueError(f"{path}: field 'hand_pose_json': {e}") from None
     return Grasps([r["sample_id"] for r in kept], np.array([object_row[r["object_id"]] for r in kept]),
                   np.array([r["label"] for r in kept]), np.array([r["split"] for r in kept]),
-                  layer.name, params, left_out)
+                  params, left_out)
 
 
 def load_instructions(instructions: Path, point_affordance: Path, objects: Objects) -> Instructions:

@@ -51,7 +51,7 @@ def run(ctx):
     limits = Limits(ingest_params["max_penetration_cm3"], ingest_params["max_displacement_cm"])
     args = (model, layer, objects, instructions)
 
-    val, missing_val = data.conditions(objects, instructions, "val")
+    val, _ = data.conditions(objects, instructions, "val")
     val_judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in val})}
     guidance = choose_guidance(ctx, args, val, val_judges, classifier, ingest_hand)
     save_model(ctx, model, layer, guidance, objects, len(ingest_hand.surface.link), limits)

@@ -19,6 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.progress import Logger
+from schemas import grasp_model as grasp_layout
+from schemas import point_affordance as affordance_layout
+from schemas import pseudo_label as label_layout
 from schemas.errors import MissingArtifact, UsageError
 from stages.grasp_model.data import even_subset
 
@@ -109,7 +112,7 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
         except ValueError as e:
             raise UsageError(f"--action: {e}") from None
     artifacts = load_models(store, profile)
-    config = json.loads((artifacts["grasp_model"].path / "model/config.json").read_text())
+    config = json.loads((artifacts["grasp_model"].path / grasp_layout.CONFIG).read_text())
     user = read_mesh(Path(mesh_path), up, scale, config["ingest_points"])
     log(f"{mesh_path}: {user.how}")
     sentence, tokens, token_mask = embed(artifacts["instructions"].path, instruction)
@@ -135,9 +138,9 @@ def predict_map(artifacts, user: UserObject, text: tuple) -> np.ndarray:
     from hoi.models.point_affordance import affordance_map, load_network, load_text_bank
 
     folder = artifacts["point_affordance"].path
-    config = json.loads((folder / "model/config.json").read_text())
-    net = load_network(folder / "model/point_affordance.safetensors", config)
-    return affordance_map(net, config, load_text_bank(folder / "model/text_bank.safetensors"), user.points,
+    config = json.loads((folder / affordance_layout.CONFIG).read_text())
+    net = load_network(folder / affordance_layout.WEIGHTS, config)
+    return affordance_map(net, config, load_text_bank(folder / affordance_layout.TEXT_BANK), user.points,
                           user.normals, *text)
 
 
@@ -157,7 +160,7 @@ def load_generator(folder: Path, config: dict):
     from hoi.models.grasp_generator import GeneratorConfig, GraspGenerator
 
     model = GraspGenerator(GeneratorConfig(**config["generator"]))
-    model.load_state_dict(load_file(str(folder / "model/grasp_model.safetensors")))
+    model.load_state_dict(load_file(str(folder / grasp_layout.WEIGHTS)))
     return model.eval(), hand_layer(config["hand_model"], config["hand_points"])
 
 
@@ -171,9 +174,9 @@ def judge_user_grasps(artifacts, user: UserObject, affordance: np.ndarray, hand,
     from stages.grasp_model.judging import ObjectJudge
 
     labels = artifacts["pseudo_label"].path
-    classifier = GraspClassifier(labels / "model/classifier.safetensors",
-                                 json.loads((labels / "model/config.json").read_text()))
-    config = json.loads((artifacts["grasp_model"].path / "model/config.json").read_text())
+    classifier = GraspClassifier(labels / label_layout.CLASSIFIER,
+                                 json.loads((labels / label_layout.CLASSIFIER_CONFIG).read_text()))
+    config = json.loads((artifacts["grasp_model"].path / grasp_layout.CONFIG).read_text())
     judge_hand = ShadowHand.load(n_surface_points=config["ingest_hand_points"])
     region = (affordance >= REGION_THRESHOLD).astype(np.int64)
     if not region.any():
