@@ -24,8 +24,11 @@ class GraspModelParams:
     """Object points in f and in the physics losses (an even subset of ingest's)."""
     autoencoder_steps: int = 2000
     """Optimiser steps of the hand autoencoder (L_recon, eqs. 24–26)."""
-    diffusion_steps: int = 2200
-    """Optimiser steps of the latent DDPM's denoiser and the condition encoder."""
+    diffusion_steps: int = 6600
+    """Optimiser steps of the latent DDPM's denoiser and the condition encoder. The generator underfits
+    its own training conditions at 2200 (the fingers a grasp needs lie 3.7 cm from the part on train
+    objects as on test ones); at 6600 the val score rose from 0.18 to 0.28 (seed 0). It is the stage's
+    longest phase: ~10 steps/s on 2 cores."""
     dam_steps: int = 400
     """Optimiser steps of the DAM (eq. 30), the rest frozen."""
     batch_size: int = 128
