@@ -6,7 +6,7 @@ import torch
 
 from hoi.grasp.intent import REQUIRED_GROUPS
 from hoi.hand_layers import hand_layer
-from hoi.models.grasp_generator import Condition, GeneratorConfig, GraspGenerator, NoiseSchedule
+from hoi.models.grasp_generator import Condition, GeneratorConfig, GraspGenerator, NoiseSchedule, frame_origin
 from hoi.shadowhand import matrix_to_rot6d
 from stages.grasp_model import losses
 from stages.grasp_model.params import GraspModelParams
@@ -142,6 +142,58 @@ def test_the_hand_layer_round_trips_a_pose_and_turns_with_the_world(layer):
     turn = torch.from_numpy(Rotation.from_euler("z", 40, degrees=True).as_matrix()).float()[None]
     turned = layer(layer.rotate(params, turn))
     assert torch.allclose(turned.points, hand.points @ turn[0].T, atol=1e-5)
+    moved = layer(layer.translate(params, torch.tensor([[0.1, -0.2, 0.05]])))
+    assert torch.allclose(moved.points, hand.points + torch.tensor([0.1, -0.2, 0.05]), atol=1e-6)
+
+
+def test_the_frame_origin_is_the_maps_weighted_centroid_or_the_objects_own():
+    points = torch.tensor([[[0.0, 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 4]]])
+    affordance = torch.tensor([[0.0, 1.0, 1.0, 0.0]])
+    assert torch.allclose(frame_origin(points, affordance, "affordance"), torch.tensor([[0.5, 1.0, 0.0]]), atol=1e-5)
+    assert torch.allclose(frame_origin(points, torch.zeros(1, 4), "affordance"), points.mean(1))   # empty map
+    assert torch.equal(frame_origin(points, affordance, "object"), torch.zeros(1, 3))
+
+
+def test_the_autoencoder_jitter_keeps_hands_valid_and_near(layer):
+    from stages.grasp_model.train import jittered
+
+    params = flat_hand(layer, 64)
+    gen = torch.Generator().manual_seed(0)
+    spread = torch.full((params.shape[1],), 0.3)
+    moved = jittered(layer, params, spread, gen)
+    hand = layer(moved)
+    assert not torch.allclose(moved, params)
+    assert torch.allclose(hand.rot @ hand.rot.transpose(1, 2), torch.eye(3).expand(64, 3, 3), atol=1e-5)
+    assert bool(((hand.q >= layer.hand.lower - 1e-6) & (hand.q <= layer.hand.upper + 1e-6)).all())
+    assert torch.allclose(layer(jittered(layer, params, torch.zeros_like(spread), gen)).points, layer(params).points)
+
+
+def test_centring_moves_object_and_hand_together():
+    """The sampler's batch in the affordance-centred frame is the object-frame batch shifted as a whole:
+    the hand's geometry relative to the object is unchanged, and the map's centroid is the origin."""
+    from types import SimpleNamespace
+
+    from stages.grasp_model.train import Sampler
+
+    layer = hand_layer("shadowhand", 64)
+    rng = np.random.default_rng(0)
+    points = rng.normal(size=(2, 32, 3)).astype(np.float32) * 0.05
+    objects = SimpleNamespace(points=points, normals=points, subset=np.arange(32))
+    grasps = SimpleNamespace(sample_ids=["a", "b"], split=np.array(["train", "train"]), label=np.array([1, 1]),
+                             object_row=np.array([0, 1]), params=flat_hand(layer, 2, (0.1, 0.0, 0.02)).numpy())
+    maps = rng.uniform(size=(2, 32)).astype(np.float32)
+    rows = [{"sample_id": s, "split": "train", "phrasing": "seen", "label": 1, "text_row": 0, "map_row": k}
+            for k, s in enumerate(grasps.sample_ids)]
+    instructions = SimpleNamespace(rows=rows, maps=maps, tokens=np.zeros((1, 4, 384), np.float16),
+                                   token_mask=np.ones((1, 4), bool), sentence=np.zeros((1, 384), np.float32))
+    batches = {centre: Sampler(objects, grasps, instructions, layer, "yaw", centre).draw(8, torch.Generator().manual_seed(3))
+               for centre in ("object", "affordance")}
+    plain, centred = batches["object"], batches["affordance"]
+    relative = lambda b: layer(b.params).points[:, :, None] - b.points[:, None]        # hand − object, (B, H, N, 3)
+    assert torch.allclose(relative(plain), relative(centred), atol=1e-5)
+    assert not torch.allclose(plain.points, centred.points)
+    weights = centred.maps + 1e-6
+    assert torch.allclose((weights[..., None] * centred.points).sum(1) / weights.sum(1)[:, None], torch.zeros(8, 3), atol=1e-5)
 
 
 def test_the_judges_finger_groups_are_the_ones_ingest_builds_grasps_with():
@@ -152,6 +204,7 @@ def test_the_judges_finger_groups_are_the_ones_ingest_builds_grasps_with():
 
 
 def test_params_refuse_what_cannot_work():
-    for bad in ({"dam_heads": 3}, {"condition_dropout": 1.0}, {"rotation": "so3"}, {"dam_max_t": 0}):
+    for bad in ({"dam_heads": 3}, {"condition_dropout": 1.0}, {"rotation": "so3"}, {"dam_max_t": 0},
+                {"centre": "palm"}, {"autoencoder_jitter": -0.1}):
         with pytest.raises(ValueError):
             GraspModelParams(**bad)
