@@ -90,7 +90,8 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
 
     def autoencoder_step(gen):
         with torch.no_grad():
-            params = jittered(layer, sampler.draw(p.batch_size, gen).params, p.autoencoder_jitter * model.param_std, gen)
+            spread = p.autoencoder_jitter * model.param_std
+            params = jittered(layer, sampler.draw(p.batch_size, gen).params, spread, gen)
             gt = layer(params)
         pred_std = model.decoder(model.encoder(gt.points))
         pred = layer(pred_std * model.param_std + model.param_mean)

@@ -186,14 +186,18 @@ def test_centring_moves_object_and_hand_together():
             for k, s in enumerate(grasps.sample_ids)]
     instructions = SimpleNamespace(rows=rows, maps=maps, tokens=np.zeros((1, 4, 384), np.float16),
                                    token_mask=np.ones((1, 4), bool), sentence=np.zeros((1, 384), np.float32))
-    batches = {centre: Sampler(objects, grasps, instructions, layer, "yaw", centre).draw(8, torch.Generator().manual_seed(3))
-               for centre in ("object", "affordance")}
-    plain, centred = batches["object"], batches["affordance"]
-    relative = lambda b: layer(b.params).points[:, :, None] - b.points[:, None]        # hand − object, (B, H, N, 3)
+    draw = [Sampler(objects, grasps, instructions, layer, "yaw", centre).draw(8, torch.Generator().manual_seed(3))
+            for centre in ("object", "affordance")]
+    plain, centred = draw
+
+    def relative(batch):                                                   # hand − object, (B, H, N, 3)
+        return layer(batch.params).points[:, :, None] - batch.points[:, None]
+
     assert torch.allclose(relative(plain), relative(centred), atol=1e-5)
     assert not torch.allclose(plain.points, centred.points)
     weights = centred.maps + 1e-6
-    assert torch.allclose((weights[..., None] * centred.points).sum(1) / weights.sum(1)[:, None], torch.zeros(8, 3), atol=1e-5)
+    centroid = (weights[..., None] * centred.points).sum(1) / weights.sum(1)[:, None]
+    assert torch.allclose(centroid, torch.zeros(8, 3), atol=1e-5)
 
 
 def test_the_judges_finger_groups_are_the_ones_ingest_builds_grasps_with():
