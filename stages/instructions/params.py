@@ -20,6 +20,10 @@ class InstructionsParams:
     compose_rate: float = 0.0
     """Training text augmentation: the share of train-split instructions (of the 8 actions) built from a
     verb phrase, a part reference and a purpose (templates.VERB_PHRASES) instead of a bank sentence."""
+    partless_rate: float = 0.0
+    """Training text augmentation: the share of train-split instructions (of the 8 actions) composed as
+    compose_rate's are but naming the object alone or nothing (templates.PARTLESS_REFERENCES: "Twist
+    it."); they name no part, so their truth is every part that affords the action."""
     frame_rate: float = 0.5
     """Training text augmentation: the share of train-split instructions said as a request or a
     question (templates.FRAMES: "Could you grip the handle of the mug?")."""
@@ -48,9 +52,10 @@ class InstructionsParams:
         if not 0 <= self.held_out_per_sample <= MAX_HELD_OUT or not 0 <= self.handwritten_per_sample <= MAX_HANDWRITTEN:
             raise ValueError(f"held_out_per_sample must be in 0..{MAX_HELD_OUT} and handwritten_per_sample in "
                              f"0..{MAX_HANDWRITTEN}; got {self.held_out_per_sample}, {self.handwritten_per_sample}")
-        if not 0 <= self.frame_rate <= 1 or not 0 <= self.compose_rate <= 1:
-            raise ValueError(f"frame_rate and compose_rate must be in [0, 1], got {self.frame_rate}, "
-                             f"{self.compose_rate}")
+        if not 0 <= self.frame_rate <= 1 or not 0 <= self.compose_rate or not 0 <= self.partless_rate or \
+                self.compose_rate + self.partless_rate > 1:
+            raise ValueError(f"frame_rate must be in [0, 1], compose_rate and partless_rate ≥ 0 with a sum ≤ 1; got "
+                             f"{self.frame_rate}, {self.compose_rate}, {self.partless_rate}")
         if self.encoder not in ENCODERS:
             raise ValueError(f"encoder must be one of {', '.join(ENCODERS)}, got {self.encoder!r}")
         if bool(self.llm_url) != bool(self.llm_model):

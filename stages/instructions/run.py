@@ -91,6 +91,7 @@ class Writer:
         self.not_afforded = 0
         self.framed = 0
         self.composed = 0
+        self.partless = 0
 
     def instructions(self, s: dict, label: int) -> list[dict]:
         """The sample's seen-bank instructions (train-split ones framed at frame_rate), then on val/test
@@ -115,13 +116,16 @@ class Writer:
 
     def composed_some(self, written: list[templates.Written], label: int, category: str, part: str,
                       rng) -> list[templates.Written]:
-        if label not in templates.VERB_PHRASES or self.p.compose_rate <= 0:
+        if label not in templates.VERB_PHRASES or self.p.compose_rate + self.p.partless_rate <= 0:
             return written
         out = []
         for w in written:
-            composed = rng.random() < self.p.compose_rate
-            out.append(templates.compose(label, category, part, rng) if composed else w)
-            self.composed += composed
+            draw = rng.random()
+            partless = draw < self.p.partless_rate
+            composed = draw < self.p.partless_rate + self.p.compose_rate
+            out.append(templates.compose(label, category, part, rng, partless) if composed else w)
+            self.composed += composed and not partless
+            self.partless += partless
         return out
 
     def framed_some(self, written: list[templates.Written], rng) -> list[templates.Written]:
@@ -219,6 +223,7 @@ def metrics(rows, texts, mask, samples, classed, writer) -> dict[str, float]:
         m[f"instructions_{phrasing}"] = sum(r["phrasing"] == phrasing for r in rows)
     m["instructions_train_framed"] = writer.framed
     m["instructions_train_composed"] = writer.composed
+    m["instructions_train_partless"] = writer.partless
     m["instructions_llm"] = sum(r["backend"] == "llm" for r in rows)
     m["instructions_template"] = sum(r["backend"] == "template" for r in rows)
     for reason, count in sorted(writer.fallbacks.items()):

@@ -11,6 +11,7 @@ differs in form: questions, requests, synonyms, no part named).
 """
 from __future__ import annotations
 
+import functools
 import re
 from dataclasses import dataclass
 
@@ -368,6 +369,10 @@ VERB_PHRASES: dict[int, tuple[str, ...]] = {
 }
 REFERENCES = {"target": ("the {part} of the {obj}", "the {obj}'s {part}"),
               "whole": ("the {obj} by its {part}", "the {obj} by the {part}")}
+# Training-only text augmentation (instructions' partless_rate): a composed instruction whose reference
+# names the object alone or nothing ("Twist the bottle.", "Twist it."); it names no part, so its truth is
+# every part of the object that affords the action.
+PARTLESS_REFERENCES = ("the {obj}", "it")
 
 GENERIC_PURPOSES: dict[int, tuple[str, ...]] = {
     HANDLE_GRASP: ("to pick it up",), PRESS: ("to operate it",), LIFT: ("to move it",),
@@ -485,17 +490,33 @@ def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "se
     return written
 
 
-def compose(label: int, category: str, part: str, rng) -> Written:
-    """One instruction from VERB_PHRASES × REFERENCES × a purpose (half the time), never a held-out
-    phrasing: "Carry the pot by its handle to move it off the stove."."""
+def compose(label: int, category: str, part: str, rng, partless: bool = False) -> Written:
+    """One instruction from VERB_PHRASES × REFERENCES (PARTLESS_REFERENCES when `partless`) × a purpose
+    (half the time), never a held-out phrasing: "Carry the pot by its handle to move it off the stove.",
+    partless "Carry it to move it off the stove."."""
     phrases = VERB_PHRASES[label]
     phrase = phrases[int(rng.integers(len(phrases)))]
     for slot, forms in REFERENCES.items():
+        forms = PARTLESS_REFERENCES if partless else forms
         phrase = phrase.replace("{" + slot + "}", forms[int(rng.integers(len(forms)))])
     whys = purposes(category, label, part)
+    phrase = re.sub(r"\b(up|off) it\b", r"it \1", phrase)   # "pick up it" -> "pick it up"
     template = phrase[0].upper() + phrase[1:] + "{purpose}."
     why = whys[int(rng.integers(len(whys)))] if whys and rng.random() < 0.5 else ""
-    return Written(fill(template, category, part, why), part)
+    if phrase.split()[0] in why.split():   # not "Pick it up to pick it up."
+        why = ""
+    text = fill(template, category, part, why)
+    if text in evaluated_texts(label, category, part):   # "Flip it up." is one of val's hand-written sentences
+        text = fill(template.replace(" it", " the {obj}", 1), category, part, why)
+    return Written(text, "" if partless else part)
+
+
+@functools.cache
+def evaluated_texts(label: int, category: str, part: str) -> frozenset[str]:
+    """Every text the held-out and hand-written banks (test's and val's) can write for (label, category, part)."""
+    banks = (bank("held_out"), bank("handwritten", "test"), bank("handwritten", "val"))
+    return frozenset(fill(t, category, part, why, b.aliases) for b in banks for t in b.phrasings.get(label, ())
+                     for why in ("",) + purposes(category, label, part))
 
 
 def frame(text: str, rng) -> str:

@@ -231,6 +231,11 @@ def test_composed_instructions_never_repeat_a_held_out_or_hand_written_phrasing(
                 composed = [templates.compose(label, category, part, rng) for _ in range(30)]
                 assert not {w.text for w in composed} & evaluated
                 assert all(w.part == part and llm.check(w.text, label, category) == "" for w in composed), composed
+                partless = [templates.compose(label, category, part, rng, partless=True) for _ in range(30)]
+                assert not {w.text for w in partless} & evaluated
+                assert all(w.part == "" and templates.names_action(w.text, label) for w in partless), partless
+                assert not any(templates.part_name(part) in w.text.replace(templates.object_name(category), "")
+                               for w in partless), partless
 
 
 def test_frames_and_composition_touch_only_training_instructions(tmp_path):
@@ -241,6 +246,9 @@ def test_frames_and_composition_touch_only_training_instructions(tmp_path):
              if a["split"] == "train"]
     assert all((a["text"] != b["text"]) == (a["label"] in ACTIONS) for a, b in train)   # No-grasp is not composed
     assert ctx.metrics["instructions_train_composed"] == 3
+    partless, ctx = run_stage(tmp_path / "partless", up, frame_rate=0.0, partless_rate=1.0)
+    train = [r for r in layout.read_instructions(partless) if r["split"] == "train" and r["label"] in ACTIONS]
+    assert all(r["part"] == "" for r in train) and ctx.metrics["instructions_train_partless"] == len(train) == 3
     framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0, compose_rate=0.0)
     before, after = layout.read_instructions(plain), layout.read_instructions(framed)
     train = [(a["text"], b["text"]) for a, b in zip(before, after) if a["split"] == "train"]
