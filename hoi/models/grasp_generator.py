@@ -33,6 +33,7 @@ class GeneratorConfig:
     dam_queries: int = 4      # query tokens the DAM makes from ĥ_z
     use_map: bool = True      # the affordance map is a channel of the object tokens
     use_text: bool = True     # the instruction's tokens are in f
+    map_pool: bool = False    # the pooled f also holds the affordance-weighted mean of the object tokens
     text_dim: int = 384
     timesteps: int = 1000
     beta_start: float = 1e-4
@@ -80,7 +81,7 @@ class Condition:
     """f for a batch of B: tokens the DAM attends to and the pooled vector the denoiser reads."""
     tokens: torch.Tensor      # (B, N + T, cond_dim): one per object point, then the text tokens
     pad: torch.Tensor         # (B, N + T) True where there is no token
-    pooled: torch.Tensor      # (B, 2 cond_dim): object max-pool ⊕ sentence
+    pooled: torch.Tensor      # (B, pooled_dim): object max-pool (⊕ affordance-weighted mean) ⊕ sentence
 
 
 class ObjectText(nn.Module):
@@ -89,7 +90,7 @@ class ObjectText(nn.Module):
 
     def __init__(self, config: GeneratorConfig):
         super().__init__()
-        self.use_map, self.use_text = config.use_map, config.use_text
+        self.use_map, self.use_text, self.map_pool = config.use_map, config.use_text, config.map_pool
         d = config.cond_dim
         self.point = mlp(7, 64, d, d)
         self.text = nn.Linear(config.text_dim, d)
@@ -107,8 +108,12 @@ class ObjectText(nn.Module):
             text, sentence = torch.zeros_like(text), torch.zeros_like(sentence)
             text_pad = torch.ones_like(text_pad)
         object_pad = torch.zeros(per_point.shape[:2], dtype=torch.bool, device=per_point.device)
+        pooled = [per_point.max(dim=1).values]                                       # (B, d)
+        if self.map_pool:   # what the points the map lights look like, not only the whole object
+            weights = affordance.clamp_min(0) + 1e-6                                 # (B, N); an empty map: the mean
+            pooled.append((weights[..., None] * per_point).sum(1) / weights.sum(1)[:, None])
         return Condition(torch.cat([per_point, text], 1), torch.cat([object_pad, text_pad], 1),
-                         torch.cat([per_point.max(dim=1).values, sentence], -1))
+                         torch.cat([*pooled, sentence], -1))
 
 
 def frame_origin(points: torch.Tensor, affordance: torch.Tensor, centre: str) -> torch.Tensor:
@@ -173,13 +178,14 @@ class Denoiser(nn.Module):
         w = config.width
         self.time_dim = 128
         self.inp = nn.Linear(config.latent_dim, w)
-        self.context = mlp(self.time_dim + 2 * config.cond_dim, w, w)
+        pooled_dim = (3 if config.map_pool else 2) * config.cond_dim
+        self.context = mlp(self.time_dim + pooled_dim, w, w)
         self.blocks = nn.ModuleList(ResidualBlock(w) for _ in range(blocks))
         self.out = nn.Sequential(nn.LayerNorm(w), nn.Linear(w, config.latent_dim))
-        self.null_condition = nn.Parameter(torch.zeros(2 * config.cond_dim))   # f dropped (guidance's ε_u)
+        self.null_condition = nn.Parameter(torch.zeros(pooled_dim))   # f dropped (guidance's ε_u)
 
     def forward(self, z_t: torch.Tensor, t: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
-        """z_t (B, L), t (B,) long, pooled f (B, 2 cond_dim) → ε (B, L)."""
+        """z_t (B, L), t (B,) long, pooled f (B, pooled_dim) → ε (B, L)."""
         context = self.context(torch.cat([timestep_embedding(t, self.time_dim), pooled], -1))
         h = self.inp(z_t)
         for block in self.blocks:

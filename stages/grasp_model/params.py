@@ -18,6 +18,9 @@ class GraspModelParams:
     """The instruction's per-point affordance map is a channel of f (False: the ablation without it)."""
     use_text: bool = True
     """The instruction's tokens are in f (False: the ablation without text)."""
+    map_pool: bool = False
+    """The denoiser's pooled condition also holds the affordance-weighted mean of the object's point tokens
+    (besides their max-pool and the sentence): the region to touch, described by its own points."""
     hand_points: int = 128
     """Hand surface points the autoencoder reads and the losses compare."""
     object_points: int = 256

@@ -66,7 +66,7 @@ class Sampler:
 
 def build(p, param_dim: int) -> GraspGenerator:
     return GraspGenerator(GeneratorConfig(param_dim, p.hand_points, p.latent_dim, p.width, p.cond_dim, p.dam_heads,
-                                          use_map=p.use_map, use_text=p.use_text))
+                                          use_map=p.use_map, use_text=p.use_text, map_pool=p.map_pool))
 
 
 def learning_rate(peak: float, steps: int, step: int) -> float:

@@ -108,6 +108,21 @@ def test_condition_dropout_replaces_the_condition_by_the_learnt_null_one_at_its_
     assert torch.equal(dropped[~is_null], pooled[~is_null])
 
 
+def test_map_pooling_adds_the_mean_token_of_the_points_the_map_lights():
+    model = tiny_model(map_pool=True)
+    g = torch.Generator().manual_seed(1)
+    points, normals = torch.randn(2, 10, 3, generator=g) * 0.05, torch.randn(2, 10, 3, generator=g)
+    one_hot = torch.zeros(2, 10)
+    one_hot[0, 3], one_hot[1, 7] = 1.0, 1.0
+    tokens, mask = torch.randn(2, 4, 384, generator=g), torch.ones(2, 4, dtype=torch.bool)
+    f = model.condition(points, normals, one_hot, tokens, mask, torch.randn(2, 384, generator=g))
+    assert f.pooled.shape == (2, 3 * 16) and model.denoiser.null_condition.shape == (3 * 16,)
+    lit = f.tokens[[0, 1], [3, 7]]                                   # the lit point's own token
+    torch.testing.assert_close(f.pooled[:, 16:32], lit, atol=1e-4, rtol=1e-4)
+    assert model.sample(f, steps=2, guidance=1.0).shape == (2, 29)
+    assert tiny_model().condition(points, normals, one_hot, tokens, mask, torch.zeros(2, 384)).pooled.shape == (2, 32)
+
+
 def test_an_untrained_dam_passes_the_estimate_through_and_no_dam_is_the_identity():
     with_dam, without = tiny_model(dam_heads=2), tiny_model(dam_heads=0)
     z = torch.randn(3, 8)
