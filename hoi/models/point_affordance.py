@@ -9,6 +9,8 @@ joined with the point's own coordinates and normal, and a per-point head gives t
 """
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -151,6 +153,36 @@ def patches(cloud: np.ndarray, M: int, K: int):
     return centres, groups, nearest.astype(np.int64), w.astype(np.float32)
 
 
+def yaw_turns(n: int) -> torch.Tensor:
+    """(n, 3, 3) float32 turns about +z by k · 360° / n, k = 0 … n − 1 (the first is the identity)."""
+    angles = torch.arange(n, dtype=torch.float64) * 2 * math.pi / n
+    cos, sin, zero, one = angles.cos(), angles.sin(), torch.zeros_like(angles), torch.ones_like(angles)
+    return torch.stack([cos, -sin, zero, sin, cos, zero, zero, zero, one], 1).view(n, 3, 3).float()
+
+
+def turned(xyz: torch.Tensor, normals: torch.Tensor, rotations: torch.Tensor):
+    """Clouds (n, P, 3) and normals turned by rotations (n, 3, 3), then re-normalised to their own
+    bounding box as a cloud given in that pose would be (a rotation and a uniform scale keep every
+    distance order, so patches carry over)."""
+    xyz, normals = xyz @ rotations.transpose(1, 2), normals @ rotations.transpose(1, 2)
+    lo, hi = xyz.min(1, keepdim=True).values, xyz.max(1, keepdim=True).values
+    half = (hi - lo).max(-1, keepdim=True).values / 2
+    return (xyz - (lo + hi) / 2) / half.clamp_min(1e-9), normals
+
+
+@torch.no_grad()
+def voted_probabilities(net: PointAffordanceNet, inputs: dict, votes: int) -> torch.Tensor:
+    """Per-point probabilities (B, P), the mean over `votes` turns of each cloud about +z (yaw_turns;
+    1: the cloud as it is); inputs are PointAffordanceNet.forward's keyword arguments."""
+    if votes <= 1:
+        return torch.sigmoid(net(**inputs))
+    total = 0
+    for turn in yaw_turns(votes):
+        xyz, normals = turned(inputs["xyz"], inputs["normals"], turn.expand(len(inputs["xyz"]), 3, 3))
+        total = total + torch.sigmoid(net(**{**inputs, "xyz": xyz, "normals": normals}))
+    return total / votes
+
+
 def snap_to_bank(sentence: np.ndarray, bank: np.ndarray, k: int, temperature: float) -> np.ndarray:
     """The instruction retrieved among the training instructions: each sentence embedding (n, 384), unit,
     replaced by Σ_j w_j b_j / ‖Σ_j w_j b_j‖ over its k nearest bank sentences b_j (bank (N, 384), unit),
@@ -188,7 +220,7 @@ def affordance_map(net: PointAffordanceNet, config: dict, bank: np.ndarray, poin
     """(P,) float32 probability per point that it affords what the instruction asks, for one cloud
     (points (P, 3) in any units, normalised here; normals (P, 3)) and one instruction's embedding
     (sentence (384,), tokens (T, 384), token_mask (T,)), its sentence snapped to the training bank
-    (N, 384) as config's text_snap and text_snap_temperature say."""
+    (N, 384) as config's text_snap and text_snap_temperature say, averaged over its yaw_votes turns."""
     sentence = snap_to_bank(sentence[None], bank, config["text_snap"], config["text_snap_temperature"])[0]
     xyz = normalise(points[None].astype(np.float32))[0]
     centres, groups, nearest, weights = patches(xyz, min(config["groups"], len(xyz)),
@@ -198,7 +230,7 @@ def affordance_map(net: PointAffordanceNet, config: dict, bank: np.ndarray, poin
         tensor = torch.from_numpy(np.array(array))[None]
         return tensor.to(dtype) if dtype else tensor
 
-    with torch.no_grad():
-        logits = net(one(xyz), one(normals, torch.float32), one(centres), one(groups), one(nearest), one(weights),
-                     one(tokens, torch.float32), one(token_mask), one(sentence, torch.float32))
-    return torch.sigmoid(logits)[0].numpy()
+    inputs = dict(xyz=one(xyz), normals=one(normals, torch.float32), centres=one(centres), groups=one(groups),
+                  nearest=one(nearest), weights=one(weights), tokens=one(tokens, torch.float32),
+                  token_mask=one(token_mask), sentence=one(sentence, torch.float32))
+    return voted_probabilities(net, inputs, config.get("yaw_votes", 1))[0].numpy()

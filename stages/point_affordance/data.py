@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hoi.models.point_affordance import normalise, patches
+from hoi.models.point_affordance import normalise, patches, turned
 from schemas import ingest as ingest_layout
 from schemas.taxonomy import ACTIONS
 
@@ -71,26 +71,17 @@ def load_objects(path, groups: int, group_size: int, log) -> Objects:
                    part_index, [json.loads(o["part_names_json"]) for o in table])
 
 
-def rotate(xyz, normals, rotations):
-    """Clouds (n, P, 3) and normals turned by rotations (n, 3, 3) (torch), then re-normalised to their
-    own bounding box as a cloud given in that pose would be."""
-    xyz, normals = xyz @ rotations.transpose(1, 2), normals @ rotations.transpose(1, 2)
-    lo, hi = xyz.min(1, keepdim=True).values, xyz.max(1, keepdim=True).values
-    half = (hi - lo).max(-1, keepdim=True).values / 2
-    return (xyz - (lo + hi) / 2) / half.clamp_min(1e-9), normals
-
-
 def rotated(objects: Objects, rows: list[dict], rotations) -> tuple[Objects, list[dict]]:
     """One object per row: the row's object turned by its rotation (n, 3, 3), rows pointing at them.
     Patches carry over: a rotation and the re-normalisation's uniform scale keep every distance order."""
     import torch
 
     o = np.array([r["object_row"] for r in rows])
-    xyz, normals = rotate(torch.from_numpy(objects.xyz[o]), torch.from_numpy(objects.normals[o]), rotations)
-    turned = Objects([objects.ids[i] for i in o], [objects.category[i] for i in o], [objects.split[i] for i in o],
-                     xyz.numpy(), normals.numpy(), objects.centres[o], objects.groups[o], objects.nearest[o],
-                     objects.weights[o], objects.affords[o])
-    return turned, [{**r, "object_row": i} for i, r in enumerate(rows)]
+    xyz, normals = turned(torch.from_numpy(objects.xyz[o]), torch.from_numpy(objects.normals[o]), rotations)
+    each = Objects([objects.ids[i] for i in o], [objects.category[i] for i in o], [objects.split[i] for i in o],
+                   xyz.numpy(), normals.numpy(), objects.centres[o], objects.groups[o], objects.nearest[o],
+                   objects.weights[o], objects.affords[o])
+    return each, [{**r, "object_row": i} for i, r in enumerate(rows)]
 
 
 def action_rows(instructions: list[dict], objects: Objects, where: str) -> list[dict]:

@@ -66,7 +66,8 @@ def rotated_maps(ctx, model, objects, embeddings, rows, test_set: TestSet, split
     for start in range(0, len(rows), ROTATED_CHUNK):
         stop = min(start + ROTATED_CHUNK, len(rows))
         turned, turned_rows = data.rotated(objects, rows[start:stop], rotations[start:stop])
-        out[start:stop] = predict(model, turned, embeddings, turned_rows, ctx.params.eval_batch_size)
+        out[start:stop] = predict(model, turned, embeddings, turned_rows, ctx.params.eval_batch_size,
+                                  ctx.params.yaw_votes)
     return out
 
 
@@ -127,7 +128,8 @@ def robustness(ctx, model, objects, embeddings, rows, maps, gt) -> dict[str, flo
                 pairs.append((i, {**r, "text_row": text_row, "label": key[1], "part": part}))
         if not pairs:
             continue
-        wrong = predict(model, objects, embeddings, [w for _, w in pairs], ctx.params.eval_batch_size)
+        wrong = predict(model, objects, embeddings, [w for _, w in pairs], ctx.params.eval_batch_size,
+                        ctx.params.yaw_votes)
         change = [float(np.abs(w - maps[i]).mean()) for (i, _), w in zip(pairs, wrong)]
         to_original = [scores.aiou(w, gt[i]) for (i, _), w in zip(pairs, wrong)]
         new_gt = data.ground_truth(objects, [w for _, w in pairs])

@@ -66,6 +66,9 @@ class PointAffordanceParams:
     3 at 0.05 0.818 / 0.817, 10 at 0.05 0.808 / 0.801, 10 at 0.02 0.810 / 0.813."""
     text_snap_temperature: float = 0.05
     """Temperature of that softmax over the cosines (small: the nearest sentence alone)."""
+    yaw_votes: int = 1
+    """At inference, a map is the mean of the maps of this many turns of the object about +z (k · 360° / n;
+    1: the object as given); the network is trained on random turns, so each turn is a fair view."""
     checkpoint_every: int = 250
     """Steps between training checkpoints (weights, optimiser, RNG): a killed run resumes from the last."""
     eval_batch_size: int = 32
@@ -82,7 +85,7 @@ class PointAffordanceParams:
         if self.dim % self.heads:
             raise ValueError(f"dim ({self.dim}) must be a multiple of heads ({self.heads})")
         for name in ("dim", "groups", "group_size", "depth", "heads", "steps", "batch_size", "per_object",
-                     "train_points", "checkpoint_every", "eval_batch_size"):
+                     "train_points", "checkpoint_every", "eval_batch_size", "yaw_votes"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be ≥ 1, got {getattr(self, name)}")
         if self.rotation not in ROTATIONS:

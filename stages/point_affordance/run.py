@@ -36,7 +36,7 @@ def run(ctx):
     save_model(ctx, model, bank)
     embeddings = (snap_to_bank(embeddings[0], bank, p.text_snap, p.text_snap_temperature), *embeddings[1:])
     t0 = time.perf_counter()
-    maps = predict(model, objects, embeddings, rows, p.eval_batch_size, ctx.log)
+    maps = predict(model, objects, embeddings, rows, p.eval_batch_size, p.yaw_votes, ctx.log)
     ctx.timings["inference_ms_per_map"] = 1000 * (time.perf_counter() - t0) / max(len(rows), 1)
     write_maps(ctx, rows, maps)
     t0 = time.perf_counter()
@@ -65,7 +65,7 @@ def save_model(ctx, model, bank: np.ndarray) -> None:
     ctx.write_json(layout.CONFIG, {"dim": p.dim, "geo_depth": p.geo_depth, "depth": p.depth, "heads": p.heads,
                                    "groups": p.groups, "group_size": p.group_size, "text_dim": 384,
                                    "text_tokens": p.text_tokens, "text_snap": p.text_snap,
-                                   "text_snap_temperature": p.text_snap_temperature})
+                                   "text_snap_temperature": p.text_snap_temperature, "yaw_votes": p.yaw_votes})
 
 
 def write_maps(ctx, rows, maps) -> None:

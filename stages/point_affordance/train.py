@@ -7,9 +7,9 @@ import time
 import numpy as np
 import torch
 
-from hoi.models.point_affordance import PointAffordanceNet, affordance_loss
+from hoi.models.point_affordance import PointAffordanceNet, affordance_loss, turned, voted_probabilities
 from hoi.objects.upright import random_rotations
-from stages.point_affordance.data import batch, rotate
+from stages.point_affordance.data import batch
 
 
 def build(p) -> PointAffordanceNet:
@@ -35,7 +35,7 @@ def augment(objects, o: list[int], p, gen):
     normals = normals / normals.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     if p.rotation == "none":
         return xyz, normals
-    return rotate(xyz, normals, random_rotations(len(o), p.rotation, gen))
+    return turned(xyz, normals, random_rotations(len(o), p.rotation, gen))
 
 
 def drop_tokens(inputs: dict, rate: float, gen) -> dict:
@@ -133,14 +133,14 @@ def train(ctx, objects, embeddings, rows: list[dict], gt: np.ndarray) -> tuple[P
 
 
 @torch.no_grad()
-def predict(model, objects, embeddings, rows: list[dict], batch_size: int, log=None) -> np.ndarray:
-    """(len(rows), P) float32 probabilities."""
+def predict(model, objects, embeddings, rows: list[dict], batch_size: int, votes: int, log=None) -> np.ndarray:
+    """(len(rows), P) float32 probabilities, each the mean over `votes` turns of its object about +z."""
     model.eval()
     out = np.zeros((len(rows), objects.xyz.shape[1]), np.float32)
     progress = log.progress(len(rows), "maps") if log else None
     for start in range(0, len(rows), batch_size):
         chunk = rows[start:start + batch_size]
-        out[start:start + len(chunk)] = torch.sigmoid(model(**batch(objects, embeddings, chunk))).numpy()
+        out[start:start + len(chunk)] = voted_probabilities(model, batch(objects, embeddings, chunk), votes).numpy()
         if progress:
             progress.advance(len(chunk))
     return out

@@ -7,7 +7,16 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from hoi.models.point_affordance import PointAffordanceNet, dice_loss, focal_loss, normalise, patches
+from hoi.models.point_affordance import (
+    PointAffordanceNet,
+    dice_loss,
+    focal_loss,
+    normalise,
+    patches,
+    turned,
+    voted_probabilities,
+    yaw_turns,
+)
 from hoi.objects.upright import random_rotations
 from hoi.text import encode
 from pipeline.context import Context
@@ -114,7 +123,7 @@ def toy_train(tmp_path, **kw):
 
 def test_the_network_learns_which_half_the_text_asks_for(tmp_path):
     model, _, objects, emb, rows = toy_train(tmp_path)
-    maps = predict(model, objects, emb, rows, 8)
+    maps = predict(model, objects, emb, rows, 8, 1)
     truth = data.ground_truth(objects, rows)
     ious = [scores.aiou(m, g) for m, g in zip(maps, truth)]
     assert min(ious) > 0.7, ious   # the same cloud, opposite halves: only the text tells them apart
@@ -197,6 +206,25 @@ def test_a_rotated_copy_turns_points_and_normals_alike_and_keeps_the_patches():
     assert np.allclose(np.abs(turned.xyz).max((1, 2)), 1, atol=1e-5)   # re-normalised to its own box
 
 
+def test_yaw_votes_make_a_map_blind_to_the_same_turns_of_its_input_and_one_vote_is_the_plain_map():
+    objects = toy_objects(1)
+    objects.xyz = objects.xyz * np.array([1.0, 0.6, 0.8], np.float32)   # not round: a turn changes its box
+    emb = encode(["Press the top."], "hashing", 8, 2, Logger("t"))
+    rows = [{"object_row": 0, "text_row": 0}]
+    torch.manual_seed(0)
+    net = PointAffordanceNet(dim=32, geo_depth=1, depth=1, heads=4).eval()
+    inputs = data.batch(objects, emb, rows)
+    with torch.no_grad():
+        plain = torch.sigmoid(net(**inputs))
+    assert torch.equal(voted_probabilities(net, inputs, 1), plain)
+    quarter = yaw_turns(4)[1]
+    assert torch.allclose(quarter @ torch.tensor([1.0, 0, 0]), torch.tensor([0.0, 1, 0]), atol=1e-6)
+    xyz, normals = turned(inputs["xyz"], inputs["normals"], quarter[None])
+    moved = {**inputs, "xyz": xyz, "normals": normals}
+    assert not torch.allclose(voted_probabilities(net, moved, 1), plain, atol=1e-3)
+    assert torch.allclose(voted_probabilities(net, moved, 4), voted_probabilities(net, inputs, 4), atol=1e-5)
+
+
 def test_yaw_keeps_the_vertical_and_so3_turns_it():
     gen = torch.Generator().manual_seed(0)
     yaw, so3 = random_rotations(500, "yaw", gen), random_rotations(500, "so3", gen)
@@ -269,7 +297,7 @@ def test_the_test_sets_carry_the_truth_with_the_points_and_a_model_without_rotat
     out = tmp_path / "out"
     out.mkdir()
     ctx = Context("point_affordance", "k", toy_params(rotation="none"), 0, out, {}, {}, None, Logger("t"))
-    maps = predict(model, objects, emb, rows, 8)
+    maps = predict(model, objects, emb, rows, 8, 1)
     evaluate(ctx, model, objects, emb, rows, maps, data.ground_truth(objects, rows))
     m = ctx.metrics
     assert m["test_items"] == m["test_unseen_phrasing_items"] == m["test_yaw_items"] == m["test_so3_items"] == 8
