@@ -20,10 +20,11 @@ class InstructionsParams:
     compose_rate: float = 0.0
     """Training text augmentation: the share of train-split instructions (of the 8 actions) built from a
     verb phrase, a part reference and a purpose (templates.VERB_PHRASES) instead of a bank sentence."""
-    partless_rate: float = 0.0
+    partless_rate: float = 0.25
     """Training text augmentation: the share of train-split instructions (of the 8 actions) composed as
-    compose_rate's are but naming the object alone or nothing (templates.PARTLESS_REFERENCES: "Twist
-    it."); they name no part, so their truth is every part that affords the action."""
+    compose_rate's are but naming neither part nor object (templates.PARTLESS_REFERENCES: "Twist it."),
+    so their truth is every part that affords the action. point_affordance's val mean aIoU (held-out +
+    hand-written, seed 0, Xeon @ 2.60 GHz): 0 → 0.827, 0.25 → 0.851 (hand-written 0.782 → 0.827)."""
     frame_rate: float = 0.5
     """Training text augmentation: the share of train-split instructions said as a request or a
     question (templates.FRAMES: "Could you grip the handle of the mug?")."""

@@ -369,10 +369,12 @@ VERB_PHRASES: dict[int, tuple[str, ...]] = {
 }
 REFERENCES = {"target": ("the {part} of the {obj}", "the {obj}'s {part}"),
               "whole": ("the {obj} by its {part}", "the {obj} by the {part}")}
-# Training-only text augmentation (instructions' partless_rate): a composed instruction whose reference
-# names the object alone or nothing ("Twist the bottle.", "Twist it."); it names no part, so its truth is
-# every part of the object that affords the action.
-PARTLESS_REFERENCES = ("the {obj}", "it")
+# Training-only text augmentation (instructions' partless_rate): a composed instruction that names
+# neither the part nor the object ("Twist it."), so its truth is every part of the object that affords
+# the action. Not "the {obj}" as well: a sentence naming the part by a word MiniLM does not know ("hold
+# the mug by its handhold") then lands nearest "Hold the mug." and the map spreads over every part
+# (val's mean aIoU 0.822 / 0.823 with both forms at partless_rate 0.25, seeds 0 / 1; 0.851 with "it" alone).
+PARTLESS_REFERENCES = ("it",)
 
 GENERIC_PURPOSES: dict[int, tuple[str, ...]] = {
     HANDLE_GRASP: ("to pick it up",), PRESS: ("to operate it",), LIFT: ("to move it",),
@@ -492,8 +494,8 @@ def write(label: int, category: str, part: str, n: int, rng, phrasing: str = "se
 
 def compose(label: int, category: str, part: str, rng, partless: bool = False) -> Written:
     """One instruction from VERB_PHRASES × REFERENCES (PARTLESS_REFERENCES when `partless`) × a purpose
-    (half the time), never a held-out phrasing: "Carry the pot by its handle to move it off the stove.",
-    partless "Carry it to move it off the stove."."""
+    (half the time), never a held-out or hand-written sentence: "Carry the pot by its handle to move it
+    off the stove.", partless "Carry it to move it off the stove."."""
     phrases = VERB_PHRASES[label]
     phrase = phrases[int(rng.integers(len(phrases)))]
     for slot, forms in REFERENCES.items():

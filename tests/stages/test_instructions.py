@@ -240,8 +240,8 @@ def test_composed_instructions_never_repeat_a_held_out_or_hand_written_phrasing(
 
 def test_frames_and_composition_touch_only_training_instructions(tmp_path):
     up = fake_upstream(tmp_path / "up")
-    plain, _ = run_stage(tmp_path / "plain", up, frame_rate=0.0, compose_rate=0.0)
-    composed, ctx = run_stage(tmp_path / "composed", up, frame_rate=0.0, compose_rate=1.0)
+    plain, _ = run_stage(tmp_path / "plain", up, frame_rate=0.0, compose_rate=0.0, partless_rate=0.0)
+    composed, ctx = run_stage(tmp_path / "composed", up, frame_rate=0.0, compose_rate=1.0, partless_rate=0.0)
     train = [(a, b) for a, b in zip(layout.read_instructions(plain), layout.read_instructions(composed))
              if a["split"] == "train"]
     assert all((a["text"] != b["text"]) == (a["label"] in ACTIONS) for a, b in train)   # No-grasp is not composed
@@ -249,7 +249,7 @@ def test_frames_and_composition_touch_only_training_instructions(tmp_path):
     partless, ctx = run_stage(tmp_path / "partless", up, frame_rate=0.0, partless_rate=1.0)
     train = [r for r in layout.read_instructions(partless) if r["split"] == "train" and r["label"] in ACTIONS]
     assert all(r["part"] == "" for r in train) and ctx.metrics["instructions_train_partless"] == len(train) == 3
-    framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0, compose_rate=0.0)
+    framed, ctx = run_stage(tmp_path / "framed", up, frame_rate=1.0, compose_rate=0.0, partless_rate=0.0)
     before, after = layout.read_instructions(plain), layout.read_instructions(framed)
     train = [(a["text"], b["text"]) for a, b in zip(before, after) if a["split"] == "train"]
     assert all(b.lower().rstrip("?.").endswith(a.lower().rstrip(".")) and a != b for a, b in train)
