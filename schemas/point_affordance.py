@@ -3,6 +3,7 @@
     model/point_affordance.safetensors  the trained network's weights (hoi/models/point_affordance.py)
     model/config.json                   the network's size params, so a reader can rebuild it, and how it
                                         reads an instruction (text_tokens, text_snap, text_snap_temperature)
+                                        and how many turns a map is voted over (yaw_votes)
     model/text_bank.safetensors         "sentences": (N, 384) float32, the sentence embeddings of the
                                         training instructions, which an instruction is snapped towards
     maps/maps.parquet                   one row per (sample, instruction) of an action class (MAP_COLUMNS);
