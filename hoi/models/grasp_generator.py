@@ -6,9 +6,10 @@
     h_p = Decoder(DAM(ĥ_z, f))                                        (eq. 22)
 
 f, the condition: the object's points with the instruction's per-point affordance map (`ObjectText`
-tokens, one per point) and the instruction's MiniLM tokens; the denoiser reads their pooled summary,
-the DAM attends to the tokens. Latents are standardised (zero mean, unit variance over the training
-set) before diffusion. Lengths inside the networks are in decimetres (a hand spans about 2).
+tokens, one per point) and the instruction's MiniLM tokens; the denoiser reads their pooled summary
+(and, with `denoiser_attention`, each of its blocks attends to the tokens), the DAM attends to the
+tokens. Latents are standardised (zero mean, unit variance over the training set) before diffusion.
+Lengths inside the networks are in decimetres (a hand spans about 2).
 """
 from __future__ import annotations
 
@@ -34,6 +35,7 @@ class GeneratorConfig:
     use_map: bool = True      # the affordance map is a channel of the object tokens
     use_text: bool = True     # the instruction's tokens are in f
     map_pool: bool = False    # the pooled f also holds the affordance-weighted mean of the object tokens
+    denoiser_attention: bool = False   # each denoiser block also cross-attends to f's tokens
     text_dim: int = 384
     timesteps: int = 1000
     beta_start: float = 1e-4
@@ -82,6 +84,10 @@ class Condition:
     tokens: torch.Tensor      # (B, N + T, cond_dim): one per object point, then the text tokens
     pad: torch.Tensor         # (B, N + T) True where there is no token
     pooled: torch.Tensor      # (B, pooled_dim): object max-pool (⊕ affordance-weighted mean) ⊕ sentence
+
+    def twice(self) -> Condition:
+        """The batch stacked on itself (2B): guidance's conditional and unconditional halves."""
+        return Condition(torch.cat([self.tokens] * 2), torch.cat([self.pad] * 2), torch.cat([self.pooled] * 2))
 
 
 class ObjectText(nn.Module):
@@ -170,33 +176,82 @@ class ResidualBlock(nn.Module):
         return h + self.net(self.norm(h) + context)
 
 
+class TokenAttention(nn.Module):
+    """A residual cross-attention from the denoiser's hidden state h to f's tokens: `queries` vectors made
+    from h attend over the tokens, which are keys and values as they are (the condition encoder that makes
+    them is learnt with the denoiser, so they need no projection of their own, and none is paid for per
+    block); the attended values return to h through a layer that starts at zero. One head per query: with
+    a few queries over hundreds of tokens, splitting heads made the CPU step several times slower."""
+
+    def __init__(self, width: int, token_dim: int, queries: int = 4):
+        super().__init__()
+        self.queries = queries
+        self.norm = nn.LayerNorm(width)
+        self.query = nn.Linear(width, queries * token_dim)
+        self.out = nn.Linear(queries * token_dim, width)
+        nn.init.zeros_(self.out.weight)
+        nn.init.zeros_(self.out.bias)
+
+    def forward(self, h: torch.Tensor, tokens: torch.Tensor, pad: torch.Tensor) -> torch.Tensor:
+        """h (B, w); tokens (B, K, d) normalised; pad (B, K) True where a row may not look → h (B, w)."""
+        B, K, d = tokens.shape
+        q = self.query(self.norm(h)).view(B, self.queries, d)                      # (B, Q, d)
+        scores = (q @ tokens.transpose(1, 2)) / math.sqrt(d)                        # (B, Q, K)
+        weights = scores.masked_fill(pad[:, None, :], float("-inf")).softmax(-1)
+        return h + self.out((weights @ tokens).flatten(1))                          # (B, Q, d) → (B, w)
+
+
 class Denoiser(nn.Module):
-    """ε_θ(z_t, f, t): an MLP over [z_t, embedded t, pooled f], each block re-reading t and f."""
+    """ε_θ(z_t, f, t): an MLP over [z_t, embedded t, pooled f], each block re-reading t and f; with
+    `denoiser_attention`, the first block's output also cross-attends to f's tokens (one per object point,
+    then the instruction's), so that where the hand goes can be read from the points themselves, not only
+    from their max-pool. Once, not after every block: each attention cost about 40% of a training step."""
 
     def __init__(self, config: GeneratorConfig, blocks: int = 3):
         super().__init__()
-        w = config.width
+        w, d = config.width, config.cond_dim
         self.time_dim = 128
         self.inp = nn.Linear(config.latent_dim, w)
-        pooled_dim = (3 if config.map_pool else 2) * config.cond_dim
+        pooled_dim = (3 if config.map_pool else 2) * d
         self.context = mlp(self.time_dim + pooled_dim, w, w)
         self.blocks = nn.ModuleList(ResidualBlock(w) for _ in range(blocks))
         self.out = nn.Sequential(nn.LayerNorm(w), nn.Linear(w, config.latent_dim))
         self.null_condition = nn.Parameter(torch.zeros(pooled_dim))   # f dropped (guidance's ε_u)
+        self.attention = None
+        if config.denoiser_attention:
+            self.token_norm = nn.LayerNorm(d)
+            self.null_token = nn.Parameter(torch.zeros(d))   # always there to attend to: all of a dropped row's f
+            self.attention = TokenAttention(w, d)
 
-    def forward(self, z_t: torch.Tensor, t: torch.Tensor, pooled: torch.Tensor) -> torch.Tensor:
-        """z_t (B, L), t (B,) long, pooled f (B, pooled_dim) → ε (B, L)."""
+    def forward(self, z_t: torch.Tensor, t: torch.Tensor, condition: Condition,
+                drop: torch.Tensor | None = None) -> torch.Tensor:
+        """z_t (B, L), t (B,) long, f for B; drop (B,) bool: rows whose f is replaced by the null condition
+        (condition dropout in training, guidance's ε_u at sampling) → ε (B, L)."""
+        pooled = condition.pooled
+        if drop is not None:
+            pooled = torch.where(drop[:, None], self.null_condition.expand_as(pooled), pooled)
         context = self.context(torch.cat([timestep_embedding(t, self.time_dim), pooled], -1))
         h = self.inp(z_t)
-        for block in self.blocks:
+        tokens, pad = self.attended_tokens(condition, drop) if self.attention is not None else (None, None)
+        for i, block in enumerate(self.blocks):
             h = block(h, context)
+            if i == 0 and self.attention is not None:
+                h = self.attention(h, tokens, pad)
         return self.out(h)
 
-    def drop_condition(self, pooled: torch.Tensor, rate: float, generator=None) -> torch.Tensor:
-        """Training's condition dropout: each row's f replaced by the null condition with probability
-        `rate`, so that the unconditional ε_u that classifier-free guidance needs is learnt."""
-        drop = torch.rand(len(pooled), generator=generator) < rate
-        return torch.where(drop[:, None].to(pooled.device), self.null_condition.expand_as(pooled), pooled)
+    def attended_tokens(self, condition: Condition, drop: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """The null token, then f's normalised tokens: (B, 1 + N + T, d), and the padding (B, 1 + N + T) that
+        also hides every token but the null one from a dropped row."""
+        B = len(condition.tokens)
+        tokens = torch.cat([self.null_token.expand(B, 1, -1), self.token_norm(condition.tokens)], 1)
+        hidden = condition.pad if drop is None else condition.pad | drop[:, None]
+        return tokens, torch.cat([torch.zeros(B, 1, dtype=torch.bool, device=hidden.device), hidden], 1)
+
+    @staticmethod
+    def drop_mask(batch: int, rate: float, generator=None) -> torch.Tensor:
+        """Training's condition dropout: each row's f dropped with probability `rate` (B,) bool, so that the
+        unconditional ε_u that classifier-free guidance needs is learnt."""
+        return torch.rand(batch, generator=generator) < rate
 
 
 class DistributionAdjustment(nn.Module):
@@ -249,13 +304,13 @@ class GraspGenerator(nn.Module):
     def adjust(self, z_hat: torch.Tensor, condition: Condition) -> torch.Tensor:
         return self.dam(z_hat, condition) if self.dam is not None else z_hat
 
-    def guided_noise(self, z_t: torch.Tensor, t: int, pooled: torch.Tensor, guidance: float) -> torch.Tensor:
+    def guided_noise(self, z_t: torch.Tensor, t: int, condition: Condition, guidance: float) -> torch.Tensor:
         """Classifier-free guidance: ε = ε_c + w (ε_c − ε_u); w = 0 is the conditional model alone."""
         steps = torch.full((len(z_t),), t, dtype=torch.long, device=z_t.device)
         if guidance == 0:
-            return self.denoiser(z_t, steps, pooled)
-        null = self.denoiser.null_condition.expand_as(pooled)
-        both = self.denoiser(torch.cat([z_t, z_t]), torch.cat([steps, steps]), torch.cat([pooled, null]))
+            return self.denoiser(z_t, steps, condition)
+        drop = torch.arange(2 * len(z_t), device=z_t.device) >= len(z_t)                 # the second half: ε_u
+        both = self.denoiser(torch.cat([z_t, z_t]), torch.cat([steps, steps]), condition.twice(), drop)
         conditional, unconditional = both.chunk(2)
         return conditional + guidance * (conditional - unconditional)
 
@@ -265,12 +320,12 @@ class GraspGenerator(nn.Module):
         """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps, then the DAM
         (`adjust`; False: the decoder reads DDIM's estimate, the no-DAM ablation of the same weights)
         and the decoder: hand parameters (B, param_dim)."""
-        pooled = condition.pooled
-        z = torch.randn(len(pooled), self.config.latent_dim, generator=generator).to(pooled.device)
+        device = condition.pooled.device
+        z = torch.randn(len(condition.pooled), self.config.latent_dim, generator=generator).to(device)
         timesteps = self.schedule.ddim_timesteps(steps)
-        alpha_bar = self.schedule.alpha_bar.to(pooled.device)
+        alpha_bar = self.schedule.alpha_bar.to(device)
         for i, t in enumerate(timesteps):
-            eps = self.guided_noise(z, t, pooled, guidance)
+            eps = self.guided_noise(z, t, condition, guidance)
             z0 = (z - (1 - alpha_bar[t]).sqrt() * eps) / alpha_bar[t].sqrt()
             a_prev = alpha_bar[timesteps[i + 1]] if i + 1 < len(timesteps) else torch.tensor(1.0)
             z = a_prev.sqrt() * z0 + (1 - a_prev).sqrt() * eps

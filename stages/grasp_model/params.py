@@ -21,6 +21,9 @@ class GraspModelParams:
     map_pool: bool = False
     """The denoiser's pooled condition also holds the affordance-weighted mean of the object's point tokens
     (besides their max-pool and the sentence): the region to touch, described by its own points."""
+    denoiser_attention: bool = True
+    """Each denoiser block also cross-attends to f's tokens (the object's points with their affordance, the
+    instruction's tokens), besides reading their pooled summary (False: the pooled summary alone)."""
     hand_points: int = 128
     """Hand surface points the autoencoder reads and the losses compare."""
     object_points: int = 256

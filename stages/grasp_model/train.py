@@ -66,7 +66,8 @@ class Sampler:
 
 def build(p, param_dim: int) -> GraspGenerator:
     return GraspGenerator(GeneratorConfig(param_dim, p.hand_points, p.latent_dim, p.width, p.cond_dim, p.dam_heads,
-                                          use_map=p.use_map, use_text=p.use_text, map_pool=p.map_pool))
+                                          use_map=p.use_map, use_text=p.use_text, map_pool=p.map_pool,
+                                          denoiser_attention=p.denoiser_attention))
 
 
 def learning_rate(peak: float, steps: int, step: int) -> float:
@@ -110,8 +111,8 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
                                     batch.sentence)
         t = torch.randint(model.config.timesteps, (len(z0),), generator=gen)
         noise = torch.randn(z0.shape, generator=gen)
-        pooled = model.denoiser.drop_condition(condition.pooled, p.condition_dropout, gen)
-        loss = ((model.denoiser(model.schedule.noised(z0, t, noise), t, pooled) - noise) ** 2).mean()
+        drop = model.denoiser.drop_mask(len(z0), p.condition_dropout, gen)
+        loss = ((model.denoiser(model.schedule.noised(z0, t, noise), t, condition, drop) - noise) ** 2).mean()
         return loss, {"eps_mse": loss}
 
     stats |= phase(ctx, "diffusion", p.diffusion_steps, model, [model.condition, model.denoiser], diffusion_step)
@@ -127,7 +128,7 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
                                         batch.sentence)
             t = torch.randint(p.dam_max_t, (len(z0),), generator=gen)
             z_t = model.schedule.noised(z0, t, torch.randn(z0.shape, generator=gen))
-            z_hat = model.schedule.clean_estimate(z_t, t, model.denoiser(z_t, t, condition.pooled))   # eq. 21
+            z_hat = model.schedule.clean_estimate(z_t, t, model.denoiser(z_t, t, condition))   # eq. 21
         z = model.dam(z_hat, condition)                                                            # eq. 22
         pred_std = model.decoder(z * model.latent_std + model.latent_mean)
         pred = layer(pred_std * model.param_std + model.param_mean)                                # eq. 23

@@ -70,42 +70,64 @@ def tiny_model(**config) -> GraspGenerator:
     return GraspGenerator(GeneratorConfig(29, 16, latent_dim=8, width=32, cond_dim=16, **config))
 
 
-def condition(model: GraspGenerator, batch: int = 3) -> Condition:
-    g = torch.Generator().manual_seed(1)
+def condition(model: GraspGenerator, batch: int = 3, seed: int = 1) -> Condition:
+    g = torch.Generator().manual_seed(seed)
     return model.condition(torch.randn(batch, 10, 3, generator=g) * 0.05, torch.randn(batch, 10, 3, generator=g),
                            torch.rand(batch, 10, generator=g), torch.randn(batch, 4, 384, generator=g),
                            torch.ones(batch, 4, dtype=torch.bool), torch.randn(batch, 384, generator=g))
 
 
-def test_sampling_feeds_the_denoiser_the_schedules_timesteps_and_guidance_runs_both_branches():
-    model = tiny_model()
+@pytest.mark.parametrize("attention", [False, True])
+def test_sampling_feeds_the_denoiser_the_schedules_timesteps_and_guidance_runs_both_branches(attention):
+    model = tiny_model(denoiser_attention=attention)
     seen = []
     forward = model.denoiser.forward
 
-    def spy(z_t, t, pooled):
-        seen.append((t.tolist(), pooled.clone()))
-        return forward(z_t, t, pooled)
+    def spy(z_t, t, f, drop=None):
+        seen.append((t.tolist(), drop))
+        return forward(z_t, t, f, drop)
 
     model.denoiser.forward = spy
     out = model.sample(condition(model), steps=5, guidance=1.0)
     assert out.shape == (3, 29)
     assert [ts[0] for ts, _ in seen] == model.schedule.ddim_timesteps(5) == [999, 749, 500, 250, 0]
-    null = model.denoiser.null_condition
-    assert all(torch.equal(pooled[3:], null.expand(3, -1)) for _, pooled in seen)   # ε_u: f dropped
+    assert all(drop.tolist() == [False] * 3 + [True] * 3 for _, drop in seen)         # ε_u: f dropped
     seen.clear()
     model.sample(condition(model), steps=5, guidance=0.0)
-    assert all(len(ts) == 3 for ts, _ in seen)                                        # no ε_u without guidance
+    assert all(len(ts) == 3 and drop is None for ts, drop in seen)                    # no ε_u without guidance
 
 
-def test_condition_dropout_replaces_the_condition_by_the_learnt_null_one_at_its_rate():
-    model = tiny_model()
-    pooled = condition(model, batch=400).pooled
-    gen = torch.Generator().manual_seed(0)
-    assert torch.equal(model.denoiser.drop_condition(pooled, 0.0, gen), pooled)
-    dropped = model.denoiser.drop_condition(pooled, 0.25, gen)
-    is_null = (dropped == model.denoiser.null_condition).all(1)
-    assert 0.15 < is_null.float().mean() < 0.35
-    assert torch.equal(dropped[~is_null], pooled[~is_null])
+@pytest.mark.parametrize("attention", [False, True])
+def test_a_dropped_row_does_not_see_its_condition_and_dropout_keeps_its_rate(attention):
+    model = tiny_model(denoiser_attention=attention)
+    with torch.no_grad():   # trained-looking weights: the attention's output layer and the null slots away from 0
+        for x in model.denoiser.parameters():
+            x.add_(0.3 * torch.randn(x.shape, generator=torch.Generator().manual_seed(x.numel())))
+    f, other = condition(model), condition(model, seed=2)
+    z_t, t = torch.randn(3, 8), torch.tensor([10, 500, 900])
+    drop = torch.tensor([True, False, True])
+    eps, eps_other = model.denoiser(z_t, t, f, drop), model.denoiser(z_t, t, other, drop)
+    torch.testing.assert_close(eps[drop], eps_other[drop])                            # f does not reach ε_u
+    assert not torch.allclose(eps[~drop], eps_other[~drop])                           # it does reach ε_c
+    torch.testing.assert_close(model.denoiser(z_t, t, f, torch.zeros(3, dtype=torch.bool)), model.denoiser(z_t, t, f))
+    rate = model.denoiser.drop_mask(4000, 0.25, torch.Generator().manual_seed(0)).float().mean()
+    assert 0.22 < rate < 0.28 and not model.denoiser.drop_mask(100, 0.0).any()
+
+
+def test_the_denoisers_attention_reads_the_object_points_and_starts_as_the_pooled_model():
+    model = tiny_model(denoiser_attention=True)
+    f = condition(model)
+    z_t, t = torch.randn(3, 8), torch.tensor([10, 500, 900])
+    moved = Condition(f.tokens.clone(), f.pad, f.pooled)
+    moved.tokens[:, 2] = torch.randn(3, 16)                       # one object point's token, the pooled f unchanged
+    torch.testing.assert_close(model.denoiser(z_t, t, f), model.denoiser(z_t, t, moved))   # untrained: no effect
+    with torch.no_grad():
+        model.denoiser.attention.out.weight.normal_(generator=torch.Generator().manual_seed(0))
+    assert not torch.allclose(model.denoiser(z_t, t, f), model.denoiser(z_t, t, moved))
+    hidden = Condition(moved.tokens, moved.pad.clone(), f.pooled)
+    hidden.pad[:, 2] = True                                       # a padded token is not read
+    unpadded = Condition(f.tokens, hidden.pad, f.pooled)
+    torch.testing.assert_close(model.denoiser(z_t, t, hidden), model.denoiser(z_t, t, unpadded))
 
 
 def test_map_pooling_adds_the_mean_token_of_the_points_the_map_lights():
