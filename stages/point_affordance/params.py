@@ -19,10 +19,12 @@ class PointAffordanceParams:
     """Fusion blocks: self-attention over patches, then cross-attention to the instruction's tokens."""
     heads: int = 4
     """Attention heads."""
-    steps: int = 10000
+    steps: int = 12000
     """Optimiser steps (default world, test aIoU: 2000 steps 0.805 and 5000 0.853 on an early world; on
     the 2996-sample one 5000 gave 0.870 / 0.884 / 0.889 over seeds 0 / 1 / 2, 8000 gave 0.900 / 0.895;
-    with the hand-frame pseudo-labels 8000 gave 0.898 (val 0.906), 10000 0.913 / 0.906 (val 0.923 / 0.923))."""
+    with the hand-frame pseudo-labels 8000 gave 0.898 (val 0.906), 10000 0.913 / 0.906 (val 0.923 / 0.923)).
+    With part-less texts (3004-sample world, seed 0): 12000 against 10000 raised val's held-out +
+    hand-written mean 0.849 → 0.860 and every test set by ~0.01, for 2.6 more minutes of stage time."""
     batch_size: int = 16
     """(object, instruction) pairs per step."""
     per_object: int = 4
