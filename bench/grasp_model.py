@@ -24,7 +24,8 @@ def run() -> dict:
     p = build_params(dag.stages["grasp_model"], load_profiles(dag.profiles_file), "default", {}, "profiles.toml")
     layer = hand_layer("shadowhand", p.hand_points)
     out = {"batch": BATCH, "ddim_steps": p.ddim_steps, "hand_points": p.hand_points, "object_points": p.object_points,
-           "dam_heads": p.dam_heads, "paper_s_per_grasp_gpu": 0.45, "target_s_per_grasp_2_threads": 0.045}
+           "dam_heads": p.dam_heads, "denoiser_attention": p.denoiser_attention,
+           "paper_s_per_grasp_gpu": 0.45, "target_s_per_grasp_2_threads": 0.045}
     gen = torch.Generator().manual_seed(0)
     points = torch.randn(BATCH, p.object_points, 3, generator=gen) * 0.05
     normals = torch.nn.functional.normalize(torch.randn(BATCH, p.object_points, 3, generator=gen), dim=-1)

@@ -21,9 +21,12 @@ class GraspModelParams:
     map_pool: bool = False
     """The denoiser's pooled condition also holds the affordance-weighted mean of the object's point tokens
     (besides their max-pool and the sentence): the region to touch, described by its own points."""
-    denoiser_attention: bool = True
-    """Each denoiser block also cross-attends to f's tokens (the object's points with their affordance, the
-    instruction's tokens), besides reading their pooled summary (False: the pooled summary alone)."""
+    denoiser_attention: bool = False
+    """The denoiser also cross-attends to f's tokens (the object's points with their affordance, the
+    instruction's tokens) after its first block, besides reading their pooled summary. Val chose against
+    it (3004-sample world, seed 0, two builds side by side: score 0.205 against 0.287; on test part hit
+    0.585 vs 0.538 and contact 0.821 vs 0.705 rose, ACC 0.653 vs 0.740, pass rate 0.053 vs 0.104 and
+    penetration median 4.25 vs 1.38 cm³ fell), and its diffusion steps cost a third more."""
     hand_points: int = 128
     """Hand surface points the autoencoder reads and the losses compare."""
     object_points: int = 256
