@@ -7,8 +7,8 @@
 
 f, the condition: the object's points with the instruction's per-point affordance map (`ObjectText`
 tokens, one per point) and the instruction's MiniLM tokens; the denoiser reads their pooled summary
-(and, with `denoiser_attention`, each of its blocks attends to the tokens), the DAM attends to the
-tokens. Latents are standardised (zero mean, unit variance over the training set) before diffusion.
+(and, with `denoiser_attention`, attends to the tokens once, after its first block), the DAM attends to
+the tokens. Latents are standardised (zero mean, unit variance over the training set) before diffusion.
 Lengths inside the networks are in decimetres (a hand spans about 2).
 """
 from __future__ import annotations
@@ -35,7 +35,7 @@ class GeneratorConfig:
     use_map: bool = True      # the affordance map is a channel of the object tokens
     use_text: bool = True     # the instruction's tokens are in f
     map_pool: bool = False    # the pooled f also holds the affordance-weighted mean of the object tokens
-    denoiser_attention: bool = False   # each denoiser block also cross-attends to f's tokens
+    denoiser_attention: bool = False   # the denoiser also cross-attends to f's tokens, after its first block
     text_dim: int = 384
     timesteps: int = 1000
     beta_start: float = 1e-4
