@@ -1,6 +1,7 @@
 """grasp_model inference speed: seconds per grasp at batch 64, end to end (condition encoding, DDIM,
 guidance, DAM, decoder, forward kinematics to surface points), with 1 and 2 torch threads, at the
-default profile's sizes and chosen guidance's cost (both branches: w > 0), after 2 warm-up batches."""
+default profile's sizes and chosen guidance's cost (both branches: w > 0), after 2 warm-up batches; again
+with penetration guidance at every DDIM step (`penetration_*`: its gradient through decoder and FK)."""
 from __future__ import annotations
 
 import os
@@ -18,6 +19,7 @@ def run() -> dict:
     from hoi.hand_layers import hand_layer
     from pipeline.profiles import build_params, load_profiles
     from pipeline.registry import load_dag
+    from stages.grasp_model.evaluate import penetration_guidance
     from stages.grasp_model.train import build
 
     dag = load_dag()
@@ -36,14 +38,15 @@ def run() -> dict:
         torch.set_num_threads(threads)
         torch.manual_seed(0)
         model = build(p, layer.param_dim).eval()
-        seconds = []
-        for i in range(2 + REPEATS):
-            t0 = time.perf_counter()
-            with torch.no_grad():
-                condition = model.condition(points, normals, affordance, tokens, mask, sentence)
-                layer(model.sample(condition, p.ddim_steps, guidance=1.0, generator=gen))
-            if i >= 2:
-                seconds.append(time.perf_counter() - t0)
-        out[f"s_per_grasp_{threads}_threads"] = statistics.median(seconds) / BATCH
-        out[f"s_per_batch_{threads}_threads"] = statistics.median(seconds)
+        for name, penetration in (("", None), ("penetration_", penetration_guidance(model, layer, points, 0.1))):
+            seconds = []
+            for i in range(2 + REPEATS):
+                t0 = time.perf_counter()
+                with torch.no_grad():
+                    condition = model.condition(points, normals, affordance, tokens, mask, sentence)
+                    layer(model.sample(condition, p.ddim_steps, guidance=1.0, generator=gen, penetration=penetration))
+                if i >= 2:
+                    seconds.append(time.perf_counter() - t0)
+            out[f"{name}s_per_grasp_{threads}_threads"] = statistics.median(seconds) / BATCH
+            out[f"{name}s_per_batch_{threads}_threads"] = statistics.median(seconds)
     return out

@@ -4,6 +4,7 @@
     z_t = √ᾱ_t z + √(1 − ᾱ_t) ε,   ε_θ(z_t, f, t) ≈ ε                latent DDPM, ε-prediction
     ĥ_z = (z_t − √(1 − ᾱ_t) ε_θ(z_t, f, t)) / √ᾱ_t                  the one-step estimate (eq. 21)
     h_p = Decoder(DAM(ĥ_z, f))                                        (eq. 22)
+    ĥ_z ← ĥ_z − s ∇E / |∇E|,  E = the object's points inside Decoder(ĥ_z)   penetration guidance (ours)
 
 f, the condition: the object's points with the instruction's per-point affordance map (`ObjectText`
 tokens, one per point) and the instruction's MiniLM tokens; the denoiser reads their pooled summary
@@ -14,6 +15,7 @@ Lengths inside the networks are in decimetres (a hand spans about 2).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -134,6 +136,21 @@ def frame_origin(points: torch.Tensor, affordance: torch.Tensor, centre: str) ->
 
 
 # --- the latent DDPM --------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class PenetrationGuidance:
+    """While sampling, each DDIM step moves the clean estimate ĥ_z a step of length `step` (standardised
+    latent units) down the gradient of `energy`, the penetration of the hand it decodes to; an estimate
+    whose hand penetrates nothing has no gradient and stays."""
+    energy: Callable[[torch.Tensor], torch.Tensor]   # ĥ_z (B, L) → (B,)
+    step: float
+
+    def __call__(self, z0: torch.Tensor) -> torch.Tensor:
+        with torch.enable_grad():
+            z0 = z0.detach().requires_grad_()
+            (grad,) = torch.autograd.grad(self.energy(z0).sum(), z0)
+        return (z0 - self.step * grad / grad.norm(dim=1, keepdim=True).clamp_min(1e-12)).detach()
+
+
 class NoiseSchedule:
     """Linear β from beta_start to beta_end over T steps; ᾱ_t = Π_{s ≤ t} (1 − β_s), t = 0 … T − 1."""
 
@@ -316,10 +333,11 @@ class GraspGenerator(nn.Module):
 
     @torch.no_grad()
     def sample(self, condition: Condition, steps: int, guidance: float, generator=None,
-               adjust: bool = True) -> torch.Tensor:
-        """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps, then the DAM
-        (`adjust`; False: the decoder reads DDIM's estimate, the no-DAM ablation of the same weights)
-        and the decoder: hand parameters (B, param_dim)."""
+               adjust: bool = True, penetration: PenetrationGuidance | None = None) -> torch.Tensor:
+        """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps (each estimate ĥ_z
+        moved by `penetration` when given, ε made to agree with it), then the DAM (`adjust`; False: the
+        decoder reads DDIM's estimate, the no-DAM ablation of the same weights) and the decoder: hand
+        parameters (B, param_dim)."""
         device = condition.pooled.device
         z = torch.randn(len(condition.pooled), self.config.latent_dim, generator=generator).to(device)
         timesteps = self.schedule.ddim_timesteps(steps)
@@ -327,6 +345,9 @@ class GraspGenerator(nn.Module):
         for i, t in enumerate(timesteps):
             eps = self.guided_noise(z, t, condition, guidance)
             z0 = (z - (1 - alpha_bar[t]).sqrt() * eps) / alpha_bar[t].sqrt()
+            if penetration is not None:
+                z0 = penetration(z0)
+                eps = (z - alpha_bar[t].sqrt() * z0) / (1 - alpha_bar[t]).sqrt()
             a_prev = alpha_bar[timesteps[i + 1]] if i + 1 < len(timesteps) else torch.tensor(1.0)
             z = a_prev.sqrt() * z0 + (1 - a_prev).sqrt() * eps
         return self.decode(self.adjust(z, condition) if adjust else z)

@@ -8,11 +8,11 @@ from dataclasses import asdict
 import numpy as np
 import torch
 
-from hoi.models.grasp_generator import GraspGenerator, frame_origin
+from hoi.models.grasp_generator import GraspGenerator, PenetrationGuidance, frame_origin
 from hoi.objects.upright import random_rotations
 from schemas.taxonomy import AFFORDANCES, HOLDING_ACTIONS
 from stages.grasp_model.data import Condition, Grasps, Instructions, Objects
-from stages.grasp_model.judging import GraspResult, ObjectJudge
+from stages.grasp_model.judging import GraspResult, ObjectJudge, affordance_region
 
 
 def object_judge(objects: Objects, o: int, hand, limits) -> ObjectJudge:
@@ -35,7 +35,8 @@ def object_judge(objects: Objects, o: int, hand, limits) -> ObjectJudge:
 def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Instructions, conds: list[Condition],
                      per_condition: int, turn: torch.Tensor | None, centre: str):
     """f for `per_condition` copies of each condition (object turned by `turn` (3, 3) when given), in the
-    generator's frame, and that frame's origin (B, 3) in the (turned) object's."""
+    generator's frame, that frame's origin (B, 3) in the (turned) object's, and f's points (B, N, 3) in
+    the generator's frame."""
     o = np.repeat([c.object_row for c in conds], per_condition)
     rows = [c.instruction for c in conds for _ in range(per_condition)]
     points = torch.from_numpy(objects.points[o][:, objects.subset])
@@ -50,16 +51,28 @@ def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Inst
                                     torch.from_numpy(instructions.tokens[text].astype(np.float32)),
                                     torch.from_numpy(instructions.token_mask[text]),
                                     torch.from_numpy(instructions.sentence[text]))
-    return condition, origin
+    return condition, origin, points - origin[:, None]
+
+
+def penetration_guidance(model: GraspGenerator, layer, object_points: torch.Tensor,
+                         step: float) -> PenetrationGuidance | None:
+    """Guidance away from penetration (None for step 0): E(ĥ_z) = Σ depth (cm) of the object points
+    (B, N, 3), in the generator's frame, inside the hand ĥ_z decodes to (L_penetr of eq. 29 per sample)."""
+    if not step:
+        return None
+    return PenetrationGuidance(lambda z0: layer.penetration_depth(object_points, layer(model.decode(z0))).sum(1) * 100,
+                               step)
 
 
 def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Condition], judges: dict,
                        classifier, classifier_hand, guidance: float, yaw: bool, physics: bool,
-                       stream: str, refine_steps: int = 0, energy=None,
-                       adjust: bool = True) -> tuple[list[dict], np.ndarray, dict]:
+                       stream: str, refine_steps: int = 0, energy=None, adjust: bool = True,
+                       penetration_step: float = 0.0) -> tuple[list[dict], np.ndarray, dict]:
     """Per grasp a row (condition, judge's figures, classifier's class), the keypoints (n, 21, 3), and
-    timings (generation, refinement and judging seconds). refine_steps > 0: each grasp refined on
-    ingest's grasp energy (weights `energy`) before it is judged; adjust = False: without the DAM."""
+    timings (generation, refinement and judging seconds); sampled with classifier-free `guidance` and
+    `penetration_step` of penetration guidance. refine_steps > 0: each grasp refined on
+    ingest's grasp energy (weights `energy`) towards the predicted affordance region before it is
+    judged; adjust = False: without the DAM."""
     p = ctx.params
     gen = torch.Generator().manual_seed(ctx.torch_seed("generate", stream))
     by_object: dict[int, list[Condition]] = {}
@@ -72,9 +85,11 @@ def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Con
     for o, mine in sorted(by_object.items()):
         turn = random_rotations(1, "yaw", gen)[0] if yaw else None
         t0 = time.perf_counter()
-        condition, origin = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition, turn,
-                                             p.centre)
-        params = layer.translate(model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust), origin)
+        condition, origin, points = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition,
+                                                     turn, p.centre)
+        penetration = penetration_guidance(model, layer, points, penetration_step)
+        params = layer.translate(model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust,
+                                              penetration=penetration), origin)
         if turn is not None:
             params = layer.rotate(params, turn.T.expand(len(params), 3, 3))
         hand = layer(params)
@@ -83,7 +98,9 @@ def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Con
         targets = [c.target_parts for c in mine for _ in range(p.grasps_per_condition)]
         if refine_steps:
             t0 = time.perf_counter()
-            refined = judges[o].refine(hand.trans, hand.rot, hand.q, actions, targets, refine_steps, energy, rng)
+            regions = [predicted_region(objects, instructions, o, c)
+                       for c in mine for _ in range(p.grasps_per_condition)]
+            refined = judges[o].refine(hand.trans, hand.rot, hand.q, actions, regions, refine_steps, energy, rng)
             params = layer.params_from_hand(refined["trans"], refined["rot"], refined["q"])
             hand = layer(params)
             timing["refine_seconds"] += time.perf_counter() - t0
@@ -98,6 +115,13 @@ def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Con
         keypoints.append(hand.keypoints.numpy())
         progress.advance(len(mine))
     return rows, np.concatenate(keypoints) if keypoints else np.zeros((0, 21, 3)), timing
+
+
+def predicted_region(objects: Objects, instructions: Instructions, o: int, c: Condition) -> np.ndarray:
+    """The object points (n, 3) that the condition's predicted affordance map (point_affordance's, on f's
+    points) says afford the action: what refinement pulls the fingers onto."""
+    points = objects.points[o][objects.subset]
+    return points[affordance_region(instructions.maps[c.instruction["map_row"]])]
 
 
 def classify(classifier, classifier_hand, object_points: np.ndarray, hand) -> np.ndarray:

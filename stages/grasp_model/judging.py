@@ -17,7 +17,8 @@ from schemas.taxonomy import HOLDING_ACTIONS, NO_GRASP
 
 APPROACH_M = 0.01        # object points this near the hand give a grasp's approach direction
 PART_HIT_SHARE = 0.5     # a grasp hits the instructed part when this share of its contacts lie on it
-TARGET_POINTS = 64       # refinement: target-part points the energy's contact term pulls towards
+TARGET_POINTS = 64       # refinement: predicted-region points the energy's contact term pulls towards
+REGION_THRESHOLD = 0.5   # the predicted affordance region: map ≥ this
 OBJECT_POINTS = 256      # refinement: object points tested against the hand (as ingest's synthesis)
 
 
@@ -92,16 +93,16 @@ class ObjectJudge:
             if simulator is not None:
                 simulator.close()
 
-    def refine(self, trans, rot, q, actions: np.ndarray, targets: list[np.ndarray], steps: int, weights,
+    def refine(self, trans, rot, q, actions: np.ndarray, regions: list[np.ndarray], steps: int, weights,
                rng: np.random.Generator) -> dict[str, torch.Tensor]:
         """Ingest's grasp energy (hoi.grasp.energy) run for `steps` from each grasp, pulling the action's
-        finger groups onto its target part, the grasp's own joints as the prior: {trans, rot, q} of the last iterate."""
+        finger groups onto its region (per grasp (n, 3) object points: the predicted affordance region,
+        never the part labels), the grasp's own joints as the prior: {trans, rot, q} of the last iterate."""
         from hoi.grasp.energy import GraspEnergy, GraspGoal, HandPose, refine
         from hoi.shadowhand import matrix_to_rot6d
 
         scene, hand = self.scene, self.scene.hand
-        goal_points = np.stack([scene.points[rng.choice(np.flatnonzero(np.isin(scene.part_index, t)) if np.isin(
-            scene.part_index, t).any() else np.arange(len(scene.points)), TARGET_POINTS)] for t in targets])
+        goal_points = np.stack([region[rng.choice(len(region), TARGET_POINTS)] for region in regions])
         goal = GraspGoal(torch.tensor(goal_points, dtype=torch.float32), group_mask(actions), q)
         start = HandPose(trans, matrix_to_rot6d(rot), hand.reduce(q))
         object_points = torch.tensor(scene.points[rng.choice(len(scene.points), OBJECT_POINTS)], dtype=torch.float32)
@@ -115,6 +116,14 @@ class ObjectJudge:
         idx = sorted({i for row in near for i in row}) or [int(tree.query(surface.mean(0))[1])]
         normal = self.scene.normals[idx].mean(0)
         return normal / max(np.linalg.norm(normal), 1e-9)
+
+
+def affordance_region(affordance: np.ndarray) -> np.ndarray:
+    """The points a predicted map (n,) says afford the action: map ≥ REGION_THRESHOLD, else its top tenth."""
+    region = affordance >= REGION_THRESHOLD
+    if not region.any():
+        region[np.argsort(affordance)[-max(1, len(affordance) // 10):]] = True
+    return region
 
 
 def _geometry_only(scene, grasp, intent, voxels, limits):

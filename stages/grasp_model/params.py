@@ -80,10 +80,17 @@ class GraspModelParams:
     guidance_grid: tuple[float, ...] = (0.0, 1.0, 2.0)
     """Guidance scales tried on val; the best by the val score is used on test (`guidance` < 0: none tried,
     `guidance` itself used)."""
+    penetration_guidance_grid: tuple[float, ...] = (0.0, 0.05, 0.15, 0.4)
+    """Penetration guidance steps tried on val, with the chosen `guidance`: each DDIM step moves the clean
+    estimate this far (standardised latent units, ~8 across) down the gradient of the object points'
+    depth inside the decoded hand (hoi.models.grasp_generator.PenetrationGuidance); the best by the val
+    score is used on test and by `graspline grasp` (0: none)."""
     grasps_per_condition: int = 8
     """Samples per (test object, action it affords)."""
-    refine_steps: int = 0
-    """Steps of ingest's grasp energy (hoi.grasp.energy) run on each sample after generation (0: none)."""
+    refine_steps: int = 25
+    """Steps of ingest's grasp energy (hoi.grasp.energy) run on each test sample after generation,
+    pulling its fingers onto the predicted affordance region: the test set `refined`, reported beside
+    the plain one with its time per grasp (0: none). The plain samples are the stage's result."""
     checkpoint_every: int = 500
     """Steps between training checkpoints (weights, optimiser, RNG); a killed run resumes from the last."""
     preview_categories: int = 13
@@ -107,5 +114,8 @@ class GraspModelParams:
             raise ValueError(f"centre must be affordance or object, got {self.centre!r}")
         if self.autoencoder_jitter < 0:
             raise ValueError(f"autoencoder_jitter must be ≥ 0, got {self.autoencoder_jitter}")
+        if not self.penetration_guidance_grid or min(self.penetration_guidance_grid) < 0:
+            raise ValueError("penetration_guidance_grid must be non-empty steps ≥ 0, "
+                             f"got {self.penetration_guidance_grid}")
         if not 0 < self.dam_max_t <= 1000:
             raise ValueError(f"dam_max_t must be in (0, 1000], got {self.dam_max_t}")

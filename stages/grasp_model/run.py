@@ -53,12 +53,13 @@ def run(ctx):
 
     val, _ = data.conditions(objects, instructions, "val")
     val_judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in val})}
-    guidance = choose_guidance(ctx, args, val, val_judges, classifier, ingest_hand)
-    save_model(ctx, model, layer, guidance, objects, len(ingest_hand.surface.link), limits)
+    guidance, penetration_step = choose_guidance(ctx, args, val, val_judges, classifier, ingest_hand)
+    save_model(ctx, model, layer, guidance, penetration_step, objects, len(ingest_hand.surface.link), limits)
 
     test, missing = data.conditions(objects, instructions, "test")
     ctx.metrics.update(test_conditions=len(test), test_conditions_without_instruction=missing)
-    ctx.log(f"judging {len(test)} test conditions × {p.grasps_per_condition} grasps (guidance {guidance})")
+    ctx.log(f"judging {len(test)} test conditions × {p.grasps_per_condition} grasps (guidance {guidance}, "
+            f"penetration guidance {penetration_step})")
     judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in test})}
     energy = EnergyWeights(ingest_params["contact_weight"], ingest_params["penetration_weight"],
                            ingest_params["prior_weight"])
@@ -72,7 +73,8 @@ def run(ctx):
     for test_set, yaw, refine_steps, adjust in test_sets:
         rows, keypoints, timing = generate_and_judge(ctx, *args, test, judges, classifier, ingest_hand, guidance,
                                                      yaw=yaw, physics=True, stream=test_set,
-                                                     refine_steps=refine_steps, energy=energy, adjust=adjust)
+                                                     refine_steps=refine_steps, energy=energy, adjust=adjust,
+                                                     penetration_step=penetration_step)
         prefix = "test_" if test_set == "canonical" else f"test_{test_set}_"
         ctx.metrics.update(summarise(rows, keypoints, prefix))
         ctx.timings[f"{prefix}generate_ms_per_grasp"] = 1000 * timing["generate_seconds"] / max(timing["grasps"], 1)
@@ -94,26 +96,34 @@ def run(ctx):
             f"data: ACC {m.get('test_data_semantic_acc', np.nan):.3f}, pass {m.get('test_data_pass_rate', np.nan):.3f}")
 
 
-def choose_guidance(ctx, args, val, judges, classifier, hand) -> float:
-    """The guidance scale of `guidance_grid` whose val grasps score best: the share that the classifier
-    reads as the instructed class, touching the instructed part, within the penetration limit (the
-    geometry alone; no physics on val)."""
+def choose_guidance(ctx, args, val, judges, classifier, hand) -> tuple[float, float]:
+    """The classifier-free guidance scale of `guidance_grid`, then with it the penetration guidance step
+    of `penetration_guidance_grid`, whose val grasps score best: the share that the classifier reads as
+    the instructed class, touching the instructed part, within the penetration limit (the geometry
+    alone; no physics on val)."""
     p = ctx.params
     if p.guidance < 0 or not val:
-        return max(p.guidance, 0.0)
-    best, best_score = p.guidance, -1.0
-    for w in p.guidance_grid:
+        return max(p.guidance, 0.0), 0.0
+
+    def score(w: float, step: float, name: str) -> float:
         rows, _, _ = generate_and_judge(ctx, *args, val, judges, classifier, hand, w, yaw=False, physics=False,
-                                        stream=f"val-{w}")
-        score = float(np.mean([r["semantic_correct"] and r["part_hit"] and r["reason"] != "penetration"
+                                        stream=f"val-{w}-{step}", penetration_step=step)
+        value = float(np.mean([r["semantic_correct"] and r["part_hit"] and r["reason"] != "penetration"
                                for r in rows]))
-        ctx.metrics[f"val_guidance_{w:g}_score"] = score
-        ctx.metrics[f"val_guidance_{w:g}_semantic_acc"] = float(np.mean([r["semantic_correct"] for r in rows]))
-        ctx.log(f"val: guidance {w:g}: score {score:.3f}")
-        if score > best_score:
-            best, best_score = w, score
-    ctx.metrics["guidance"] = best
-    return best
+        ctx.metrics[f"val_{name}_score"] = value
+        ctx.metrics[f"val_{name}_semantic_acc"] = float(np.mean([r["semantic_correct"] for r in rows]))
+        ctx.metrics[f"val_{name}_penetration_cm3_median"] = float(np.median([r["penetration_volume_cm3"]
+                                                                              for r in rows]))
+        ctx.log(f"val: {name.replace('_', ' ')}: score {value:.3f}")
+        return value
+
+    scores = {w: score(w, 0.0, f"guidance_{w:g}") for w in p.guidance_grid}
+    guidance = max(scores, key=scores.get)
+    steps = {0.0: scores[guidance]} | {s: score(guidance, s, f"penetration_guidance_{s:g}")
+                                        for s in p.penetration_guidance_grid if s}
+    penetration_step = max(steps, key=steps.get)
+    ctx.metrics.update(guidance=guidance, penetration_guidance=penetration_step)
+    return guidance, penetration_step
 
 
 def _hand_model(ingest) -> str:
@@ -132,7 +142,8 @@ def _ingest_hand_points(ingest) -> int:
     return int(np.load(first, mmap_mode="r").shape[1])
 
 
-def save_model(ctx, model, layer, guidance: float, objects, ingest_hand_points: int, limits: Limits) -> None:
+def save_model(ctx, model, layer, guidance: float, penetration_step: float, objects, ingest_hand_points: int,
+               limits: Limits) -> None:
     from safetensors.torch import save_file
 
     (ctx.out / layout.WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
@@ -140,6 +151,7 @@ def save_model(ctx, model, layer, guidance: float, objects, ingest_hand_points: 
     ctx.write_json(layout.CONFIG, {"generator": model.config.to_json(), "hand_model": layer.name,
                                    "hand_points": ctx.params.hand_points, "object_points": ctx.params.object_points,
                                    "ddim_steps": ctx.params.ddim_steps, "guidance": guidance,
+                                   "penetration_guidance": penetration_step,
                                    "centre": ctx.params.centre,
                                    "ingest_points": int(objects.points.shape[1]),
                                    "ingest_hand_points": ingest_hand_points,

@@ -26,7 +26,6 @@ from schemas.errors import MissingArtifact, UsageError
 from stages.grasp_model.data import even_subset
 
 MAX_EXTENT_M = 2.0       # a larger object is taken to be in other units (millimetres: a 30 cm mug reads 300)
-REGION_THRESHOLD = 0.5   # the predicted affordance region: map ≥ this
 
 
 @dataclass(frozen=True)
@@ -99,6 +98,7 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
 
     from hoi.models.grasp_generator import frame_origin
     from schemas.taxonomy import affordance_id
+    from stages.grasp_model.evaluate import penetration_guidance
 
     instruction = (instruction or "").strip()
     if not instruction:
@@ -123,10 +123,11 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
         user.points[subset], user.normals[subset], affordance[subset].astype(np.float32), tokens, token_mask,
         sentence))
     origin = frame_origin(points, maps, config["centre"])
+    penetration = penetration_guidance(model, layer, points - origin[:, None], config["penetration_guidance"])
     with torch.no_grad():
         condition = model.condition(points - origin[:, None], normals, maps, tokens, token_mask, sentence)
         params = layer.translate(model.sample(condition, config["ddim_steps"], config["guidance"],
-                                              torch.Generator().manual_seed(0)), origin)
+                                              torch.Generator().manual_seed(0), penetration=penetration), origin)
         hand = layer(params)
     verdicts = judge_user_grasps(artifacts, user, affordance, hand, wanted)
     write_output(out, user, affordance, params.numpy(), hand.points.numpy(), verdicts, instruction, mesh_path)
@@ -171,16 +172,14 @@ def judge_user_grasps(artifacts, user: UserObject, affordance: np.ndarray, hand,
     from hoi.shadowhand import ShadowHand
     from schemas.taxonomy import AFFORDANCES
     from stages.grasp_model.evaluate import classify
-    from stages.grasp_model.judging import ObjectJudge
+    from stages.grasp_model.judging import ObjectJudge, affordance_region
 
     labels = artifacts["pseudo_label"].path
     classifier = GraspClassifier(labels / label_layout.CLASSIFIER,
                                  json.loads((labels / label_layout.CLASSIFIER_CONFIG).read_text()))
     config = json.loads((artifacts["grasp_model"].path / grasp_layout.CONFIG).read_text())
     judge_hand = ShadowHand.load(n_surface_points=config["ingest_hand_points"])
-    region = (affordance >= REGION_THRESHOLD).astype(np.int64)
-    if not region.any():
-        region[np.argsort(affordance)[-max(1, len(affordance) // 10):]] = 1
+    region = affordance_region(affordance).astype(np.int64)
     limits = Limits(*config["limits"])
     judge = ObjectJudge(judge_hand, user.mesh, user.points, user.normals, region, convex_parts(user.mesh), limits)
     predicted = classify(classifier, judge_hand, user.points, hand)

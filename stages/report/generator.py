@@ -80,8 +80,8 @@ def grasp_model(up: Upstream, figures: Figures, params) -> Section:
         ["pass rate (physics and part checks)", percent(m.get("test_pass_rate")), NO_PAPER],
         ["inference time per grasp, s", number(seconds, "{:.4f}"), number(paper.INFERENCE_S_PER_GRASP, "{:.2f}")]]))
     section.add(paragraph(f"test split, {number(m.get('test_conditions'), '{:.0f}')} (object, instruction) "
-                          f"conditions, classifier-free guidance {number(m.get('guidance'), '{:.1f}')} "
-                          "(chosen on val)"))
+                          f"conditions, classifier-free guidance {number(m.get('guidance'), '{:.1f}')} and "
+                          f"penetration guidance {number(m.get('penetration_guidance'), '{:.2f}')} (chosen on val)"))
     rows = [[action, *[_grasp_cell(m, f"test_{action}_{name}", name) for name in GRASP_COLUMNS.values()]]
             for action in ACTION_NAMES]
     section.add(heading("per action (generated, test split)"), table(
@@ -111,7 +111,7 @@ def _grasp_cell(m: dict, name: str, column: str) -> Html:
 
 def _ablations(m: dict) -> Html:
     conditions = {"full model": "test", "without the DAM": "test_no_dam", "yaw-rotated objects": "test_yaw",
-                  "the dataset's own grasps": "test_data"}
+                  "full model, refined": "test_refined", "the dataset's own grasps": "test_data"}
     columns = {**GRASP_COLUMNS, "entropy": "entropy", "cluster size": "cluster_size"}
     rows = [[label, *[_grasp_cell(m, f"{prefix}_{name}", name) for name in columns.values()]]
             for label, prefix in conditions.items()]
@@ -119,10 +119,13 @@ def _ablations(m: dict) -> Html:
 
 
 def _guidance(up: Upstream) -> Html:
-    grid = up.param("guidance_grid") or []
-    rows = [[number(g, "{:.1f}"), number(up.metric(f"val_guidance_{k}_score")),
-             percent(up.metric(f"val_guidance_{k}_semantic_acc"))] for k, g in enumerate(grid)]
-    return table(["guidance scale", "val score", "val semantic ACC"], rows, "classifier-free guidance, chosen on val")
+    rows = [[f"{label} {g:g}", number(up.metric(f"val_{name}_{g:g}_score")),
+             percent(up.metric(f"val_{name}_{g:g}_semantic_acc")),
+             number(up.metric(f"val_{name}_{g:g}_penetration_cm3_median"))]
+            for label, name in (("classifier-free", "guidance"), ("penetration", "penetration_guidance"))
+            for g in up.param(f"{name}_grid") or [] if name == "guidance" or g]
+    return table(["guidance", "val score", "val semantic ACC", "val penetration median, cm³"], rows,
+                 "classifier-free guidance chosen on val, then with it the penetration guidance step")
 
 
 def _seconds_per_grasp(up: Upstream, prefix: str) -> float | None:
@@ -133,7 +136,8 @@ def _seconds_per_grasp(up: Upstream, prefix: str) -> float | None:
 def _inference(up: Upstream) -> Html:
     rows = [[label, number(up.timing(f"{prefix}_generate_ms_per_grasp"), "{:.2f}"),
              number(up.timing(f"{prefix}_refine_ms_per_grasp"), "{:.2f}")]
-            for label, prefix in (("full model", "test"), ("without the DAM", "test_no_dam"), ("yaw", "test_yaw"))]
+            for label, prefix in (("full model", "test"), ("without the DAM", "test_no_dam"), ("yaw", "test_yaw"),
+                                  ("refined", "test_refined"))]
     host = up.manifest.get("host", {})
     return table(["test split", "generate, ms per grasp", "refine, ms per grasp"], rows,
                  f"this build's times: {host.get('cpu_model', 'unknown CPU')}, "

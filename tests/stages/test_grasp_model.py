@@ -249,3 +249,72 @@ def test_params_refuse_what_cannot_work():
                 {"centre": "palm"}, {"autoencoder_jitter": -0.1}):
         with pytest.raises(ValueError):
             GraspModelParams(**bad)
+
+
+def test_the_predicted_region_is_the_map_above_one_half_else_its_top_tenth():
+    from stages.grasp_model.judging import affordance_region
+
+    lit = np.array([0.9, 0.2, 0.6, 0.1])
+    assert affordance_region(lit).tolist() == [True, False, True, False]
+    dim = np.linspace(0.0, 0.4, 20)
+    assert np.flatnonzero(affordance_region(dim)).tolist() == [18, 19]
+
+
+def test_refinement_pulls_the_fingers_towards_the_region_it_is_given():
+    import trimesh
+
+    from hoi.grasp.energy import EnergyWeights
+    from hoi.grasp.judge import Limits
+    from hoi.grasp.scene import points_on_links
+    from hoi.shadowhand import ShadowHand
+    from schemas.taxonomy import PRESS
+    from stages.grasp_model.judging import ObjectJudge
+
+    box = trimesh.creation.box((0.08, 0.08, 0.08))
+    points, faces = trimesh.sample.sample_surface_even(box, 1500, seed=0)
+    hand = ShadowHand.load(n_surface_points=1000)
+    judge = ObjectJudge(hand, box, points, box.face_normals[faces], np.zeros(len(points), int), [box], Limits(2.0, 2.0))
+    trans, rot = torch.tensor([[0.0, 0.0, 0.255]]), torch.diag(torch.tensor([1.0, -1.0, -1.0]))[None]  # fingers down
+    q = hand.couple(torch.zeros(1, 24))
+    tip = judge.scene.group("index_tip")
+
+    def tip_distance(pose, region):
+        tips = points_on_links(hand.forward_kinematics(pose["trans"], pose["rot"], pose["q"]),
+                               hand.surface.link[tip], hand.surface.points[tip])[0]
+        return float(torch.cdist(tips, torch.tensor(region, dtype=torch.float32)).min())
+
+    top = points[points[:, 2] > 0.039]
+    faces = [top[top[:, 1] > 0.01], top[top[:, 1] < -0.01]]                 # two halves of the top face
+    refined = [judge.refine(trans, rot, q, np.array([PRESS]), [region], 15, EnergyWeights(1.0, 10.0, 0.0),
+                            np.random.default_rng(0)) for region in faces]
+    start = {"trans": trans, "rot": rot, "q": q}
+    for mine, other in ((0, 1), (1, 0)):
+        assert tip_distance(refined[mine], faces[mine]) < tip_distance(start, faces[mine]) - 0.003
+        assert tip_distance(refined[mine], faces[mine]) < tip_distance(refined[other], faces[mine])
+
+
+def test_penetration_guidance_moves_a_penetrating_estimate_its_step_downhill_and_leaves_a_clear_one():
+    from hoi.models.grasp_generator import PenetrationGuidance
+
+    guide = PenetrationGuidance(lambda z: torch.relu(z[:, 0]) ** 2, step=0.5)
+    moved = guide(torch.tensor([[2.0, 1.0], [-1.0, 1.0]]))
+    assert torch.allclose(moved, torch.tensor([[1.5, 1.0], [-1.0, 1.0]]))
+
+
+def test_sampling_with_penetration_guidance_lowers_the_penetration_of_the_hands_it_decodes(layer):
+    from hoi.models.grasp_generator import PenetrationGuidance
+    from stages.grasp_model.evaluate import penetration_guidance
+
+    model = tiny_model()
+    f = condition(model)
+    gen = lambda: torch.Generator().manual_seed(3)                                       # noqa: E731
+    plain = layer(model.sample(f, steps=5, guidance=0.0, generator=gen(), adjust=False))
+    palm = plain.points.mean(1, keepdim=True)                                           # (3, 1, 3)
+    blob = palm + 0.02 * torch.randn(3, 300, 3, generator=torch.Generator().manual_seed(0))  # around each hand
+    assert penetration_guidance(model, layer, blob, 0.0) is None
+    guide, calls = penetration_guidance(model, layer, blob, 0.5), []
+    counted = PenetrationGuidance(lambda z0: calls.append(len(z0)) or guide.energy(z0), guide.step)
+    guided = layer(model.sample(f, steps=5, guidance=0.0, generator=gen(), adjust=False, penetration=counted))
+    assert calls == [3] * 5                                                             # every DDIM step
+    depth = [layer.penetration_depth(blob, hand).sum(1) for hand in (plain, guided)]
+    assert (depth[0] > 0).all() and (depth[1] < depth[0]).all()
