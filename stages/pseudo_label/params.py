@@ -27,10 +27,9 @@ class PseudoLabelParams:
     """Hidden units of the classification head on [CLS, max-pool]."""
     dropout: float = 0.5
     """Dropout in the classification head."""
-    epochs: int = 40
-    """Training epochs of round 1 (from scratch, on the labelled train split). Before the hand-frame
-    channels test accuracy was 0.917 at 40 and 0.944 at 80 (an earlier 2030-sample world); with them,
-    40 against 80 is in the README (pseudo_label), and round 1 is the stage's longest phase."""
+    epochs: int = 80
+    """Training epochs of round 1 (from scratch, on the labelled train split; on the default
+    profile's earlier 2030-sample world test accuracy was 0.917 at 40, 0.944 at 80)."""
     round_epochs: int = 15
     """Training epochs of each later round, warm-started from the previous round's weights."""
     batch_size: int = 32
