@@ -4,7 +4,7 @@
     z_t = √ᾱ_t z + √(1 − ᾱ_t) ε,   ε_θ(z_t, f, t) ≈ ε                latent DDPM, ε-prediction
     ĥ_z = (z_t − √(1 − ᾱ_t) ε_θ(z_t, f, t)) / √ᾱ_t                  the one-step estimate (eq. 21)
     h_p = Decoder(DAM(ĥ_z, f))                                        (eq. 22)
-    ĥ_z ← ĥ_z − s ∇E / |∇E|,  E = the object's points inside Decoder(ĥ_z)   penetration guidance (ours)
+    ĥ_z ← ĥ_z − s ∇E / |∇E|,  E a physical cost of Decoder(ĥ_z)      energy guidance while sampling (ours)
 
 f, the condition: the object's points with the instruction's per-point affordance map (`ObjectText`
 tokens, one per point) and the instruction's MiniLM tokens; the denoiser reads their pooled summary
@@ -137,10 +137,10 @@ def frame_origin(points: torch.Tensor, affordance: torch.Tensor, centre: str) ->
 
 # --- the latent DDPM --------------------------------------------------------------------------------
 @dataclass(frozen=True)
-class PenetrationGuidance:
+class EnergyGuidance:
     """While sampling, each DDIM step moves the clean estimate ĥ_z a step of length `step` (standardised
-    latent units) down the gradient of `energy`, the penetration of the hand it decodes to; an estimate
-    whose hand penetrates nothing has no gradient and stays."""
+    latent units) down the gradient of `energy`, a physical cost of the hand it decodes to (penetration,
+    fingers away from the region to touch); an estimate that costs nothing has no gradient and stays."""
     energy: Callable[[torch.Tensor], torch.Tensor]   # ĥ_z (B, L) → (B,)
     step: float
 
@@ -333,11 +333,11 @@ class GraspGenerator(nn.Module):
 
     @torch.no_grad()
     def sample(self, condition: Condition, steps: int, guidance: float, generator=None,
-               adjust: bool = True, penetration: PenetrationGuidance | None = None) -> torch.Tensor:
+               adjust: bool = True, guides: tuple[EnergyGuidance, ...] = ()) -> torch.Tensor:
         """DDIM (η = 0) from z_T ~ N(0, I) over `steps` of the schedule's timesteps (each estimate ĥ_z
-        moved by `penetration` when given, ε made to agree with it), then the DAM (`adjust`; False: the
-        decoder reads DDIM's estimate, the no-DAM ablation of the same weights) and the decoder: hand
-        parameters (B, param_dim)."""
+        moved by `guides` in turn, ε made to agree with it), then the DAM (`adjust`; False: the decoder
+        reads DDIM's estimate, the no-DAM ablation of the same weights) and the decoder: hand parameters
+        (B, param_dim)."""
         device = condition.pooled.device
         z = torch.randn(len(condition.pooled), self.config.latent_dim, generator=generator).to(device)
         timesteps = self.schedule.ddim_timesteps(steps)
@@ -345,8 +345,9 @@ class GraspGenerator(nn.Module):
         for i, t in enumerate(timesteps):
             eps = self.guided_noise(z, t, condition, guidance)
             z0 = (z - (1 - alpha_bar[t]).sqrt() * eps) / alpha_bar[t].sqrt()
-            if penetration is not None:
-                z0 = penetration(z0)
+            for guide in guides:
+                z0 = guide(z0)
+            if guides:
                 eps = (z - alpha_bar[t].sqrt() * z0) / (1 - alpha_bar[t]).sqrt()
             a_prev = alpha_bar[timesteps[i + 1]] if i + 1 < len(timesteps) else torch.tensor(1.0)
             z = a_prev.sqrt() * z0 + (1 - a_prev).sqrt() * eps

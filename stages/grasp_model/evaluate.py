@@ -3,16 +3,19 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import asdict
+from dataclasses import asdict, dataclass
 
 import numpy as np
 import torch
 
-from hoi.models.grasp_generator import GraspGenerator, PenetrationGuidance, frame_origin
+from hoi.grasp.intent import group_mask
+from hoi.grasp.scene import points_on_links
+from hoi.models import grasp_generator
+from hoi.models.grasp_generator import EnergyGuidance, GraspGenerator, frame_origin
 from hoi.objects.upright import random_rotations
 from schemas.taxonomy import AFFORDANCES, HOLDING_ACTIONS
 from stages.grasp_model.data import Condition, Grasps, Instructions, Objects
-from stages.grasp_model.judging import GraspResult, ObjectJudge, affordance_region
+from stages.grasp_model.judging import TARGET_POINTS, GraspResult, ObjectJudge, affordance_region
 
 
 def object_judge(objects: Objects, o: int, hand, limits) -> ObjectJudge:
@@ -32,11 +35,27 @@ def object_judge(objects: Objects, o: int, hand, limits) -> ObjectJudge:
     return ObjectJudge(hand, mesh, objects.points[o], objects.normals[o], objects.part_index[o], pieces, limits)
 
 
+@dataclass(frozen=True)
+class Sampling:
+    """How grasps are drawn: classifier-free guidance w, and the steps of the two energy guidances."""
+    guidance: float = 0.0
+    penetration_step: float = 0.0   # away from the object's points inside the hand
+    contact_step: float = 0.0       # the action's finger groups onto the predicted affordance region
+
+
+@dataclass(frozen=True)
+class Frame:
+    """What the generator reads for a batch of B conditions, in its own frame."""
+    condition: grasp_generator.Condition   # f, encoded
+    origin: torch.Tensor    # (B, 3) the frame's origin in the (turned) object's
+    points: torch.Tensor    # (B, N, 3) f's object points
+    maps: torch.Tensor      # (B, N) their predicted affordance
+
+
 def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Instructions, conds: list[Condition],
-                     per_condition: int, turn: torch.Tensor | None, centre: str):
+                     per_condition: int, turn: torch.Tensor | None, centre: str) -> Frame:
     """f for `per_condition` copies of each condition (object turned by `turn` (3, 3) when given), in the
-    generator's frame, that frame's origin (B, 3) in the (turned) object's, and f's points (B, N, 3) in
-    the generator's frame."""
+    generator's frame."""
     o = np.repeat([c.object_row for c in conds], per_condition)
     rows = [c.instruction for c in conds for _ in range(per_condition)]
     points = torch.from_numpy(objects.points[o][:, objects.subset])
@@ -51,28 +70,53 @@ def condition_inputs(model: GraspGenerator, objects: Objects, instructions: Inst
                                     torch.from_numpy(instructions.tokens[text].astype(np.float32)),
                                     torch.from_numpy(instructions.token_mask[text]),
                                     torch.from_numpy(instructions.sentence[text]))
-    return condition, origin, points - origin[:, None]
+    return Frame(condition, origin, points - origin[:, None], maps)
 
 
-def penetration_guidance(model: GraspGenerator, layer, object_points: torch.Tensor,
-                         step: float) -> PenetrationGuidance | None:
-    """Guidance away from penetration (None for step 0): E(ĥ_z) = Σ depth (cm) of the object points
-    (B, N, 3), in the generator's frame, inside the hand ĥ_z decodes to (L_penetr of eq. 29 per sample)."""
-    if not step:
-        return None
-    return PenetrationGuidance(lambda z0: layer.penetration_depth(object_points, layer(model.decode(z0))).sum(1) * 100,
-                               step)
+def energy_guides(model: GraspGenerator, layer, frame: Frame, sampling: Sampling, pads: list | None = None,
+                  actions: np.ndarray | None = None) -> tuple[EnergyGuidance, ...]:
+    """The energy guidances `sampling` asks for, on the hands ĥ_z decodes to. Penetration: Σ depth (cm)
+    of f's points inside the hand (L_penetr of eq. 29 per sample). Contact (needs each grasp's action and
+    the judge's finger pads, `pads`: per finger group its (links (P,), points in them (P, 3))): Σ over the
+    groups the action needs of the distance (cm) from the group's nearest pad to the predicted region."""
+    guides = []
+    if sampling.penetration_step:
+        guides.append(EnergyGuidance(
+            lambda z0: layer.penetration_depth(frame.points, layer(model.decode(z0))).sum(1) * 100,
+            sampling.penetration_step))
+    if sampling.contact_step:
+        targets = torch.stack([region_sample(points, affordance) for points, affordance in
+                               zip(frame.points, frame.maps.numpy())])                       # (B, T, 3)
+        needed = group_mask(actions).float()                                                   # (B, G)
+        guides.append(EnergyGuidance(lambda z0: finger_distance_cm(layer(model.decode(z0)).link_poses, pads, needed,
+                                                                   targets), sampling.contact_step))
+    return tuple(guides)
+
+
+def region_sample(points: torch.Tensor, affordance: np.ndarray) -> torch.Tensor:
+    """TARGET_POINTS of the predicted region's points (N, 3) → (T, 3), evenly through it."""
+    region = points[torch.from_numpy(affordance_region(affordance))]
+    return region[np.linspace(0, len(region) - 1, TARGET_POINTS).round().astype(int)]
+
+
+def finger_distance_cm(link_poses: torch.Tensor, pads: list, needed: torch.Tensor, targets: torch.Tensor):
+    """(B,) Σ_g needed_g · min over group g's pads of the distance (cm) to the nearest target point."""
+    total = torch.zeros(len(link_poses))
+    for g, (link, local) in enumerate(pads):
+        if needed[:, g].any():
+            group = points_on_links(link_poses, link, local)                                 # (B, P_g, 3)
+            total = total + needed[:, g] * torch.cdist(group, targets).amin(2).amin(1) * 100
+    return total
 
 
 def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Condition], judges: dict,
-                       classifier, classifier_hand, guidance: float, yaw: bool, physics: bool,
-                       stream: str, refine_steps: int = 0, energy=None, adjust: bool = True,
-                       penetration_step: float = 0.0) -> tuple[list[dict], np.ndarray, dict]:
+                       classifier, classifier_hand, sampling: Sampling, yaw: bool, physics: bool,
+                       stream: str, refine_steps: int = 0, energy=None,
+                       adjust: bool = True) -> tuple[list[dict], np.ndarray, dict]:
     """Per grasp a row (condition, judge's figures, classifier's class), the keypoints (n, 21, 3), and
-    timings (generation, refinement and judging seconds); sampled with classifier-free `guidance` and
-    `penetration_step` of penetration guidance. refine_steps > 0: each grasp refined on
-    ingest's grasp energy (weights `energy`) towards the predicted affordance region before it is
-    judged; adjust = False: without the DAM."""
+    timings (generation, refinement and judging seconds), drawn as `sampling` says. refine_steps > 0:
+    each grasp refined on ingest's grasp energy (weights `energy`) towards the predicted affordance
+    region before it is judged; adjust = False: without the DAM."""
     p = ctx.params
     gen = torch.Generator().manual_seed(ctx.torch_seed("generate", stream))
     by_object: dict[int, list[Condition]] = {}
@@ -85,16 +129,15 @@ def generate_and_judge(ctx, model, layer, objects, instructions, conds: list[Con
     for o, mine in sorted(by_object.items()):
         turn = random_rotations(1, "yaw", gen)[0] if yaw else None
         t0 = time.perf_counter()
-        condition, origin, points = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition,
-                                                     turn, p.centre)
-        penetration = penetration_guidance(model, layer, points, penetration_step)
-        params = layer.translate(model.sample(condition, p.ddim_steps, guidance, gen, adjust=adjust,
-                                              penetration=penetration), origin)
+        frame = condition_inputs(model, objects, instructions, mine, p.grasps_per_condition, turn, p.centre)
+        actions = np.repeat([c.action for c in mine], p.grasps_per_condition)
+        guides = energy_guides(model, layer, frame, sampling, judges[o].finger_pads(), actions)
+        params = layer.translate(model.sample(frame.condition, p.ddim_steps, sampling.guidance, gen, adjust=adjust,
+                                              guides=guides), frame.origin)
         if turn is not None:
             params = layer.rotate(params, turn.T.expand(len(params), 3, 3))
         hand = layer(params)
         timing["generate_seconds"] += time.perf_counter() - t0
-        actions = np.repeat([c.action for c in mine], p.grasps_per_condition)
         targets = [c.target_parts for c in mine for _ in range(p.grasps_per_condition)]
         if refine_steps:
             t0 = time.perf_counter()

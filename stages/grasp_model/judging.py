@@ -93,6 +93,12 @@ class ObjectJudge:
             if simulator is not None:
                 simulator.close()
 
+    def finger_pads(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per finger group (GraspScene.group_names) the judge's pad points: their links (P,) and positions
+        in them (P, 3)."""
+        surface = self.scene.hand.surface
+        return [(surface.link[idx], surface.points[idx]) for idx in self.scene.group_points]
+
     def refine(self, trans, rot, q, actions: np.ndarray, regions: list[np.ndarray], steps: int, weights,
                rng: np.random.Generator) -> dict[str, torch.Tensor]:
         """Ingest's grasp energy (hoi.grasp.energy) run for `steps` from each grasp, pulling the action's

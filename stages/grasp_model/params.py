@@ -85,6 +85,10 @@ class GraspModelParams:
     estimate this far (standardised latent units, ~8 across) down the gradient of the object points'
     depth inside the decoded hand (hoi.models.grasp_generator.PenetrationGuidance); the best by the val
     score is used on test and by `graspline grasp` (0: none)."""
+    contact_guidance_grid: tuple[float, ...] = (0.0, 0.05, 0.15)
+    """Contact guidance steps tried on val after the penetration step: each DDIM step also moves the clean
+    estimate this far down the gradient of the distance from the finger groups the instructed action
+    needs to the predicted affordance region (the judge's "fingers on the target part"); 0: none."""
     grasps_per_condition: int = 8
     """Samples per (test object, action it affords)."""
     refine_steps: int = 25
@@ -114,8 +118,8 @@ class GraspModelParams:
             raise ValueError(f"centre must be affordance or object, got {self.centre!r}")
         if self.autoencoder_jitter < 0:
             raise ValueError(f"autoencoder_jitter must be ≥ 0, got {self.autoencoder_jitter}")
-        if not self.penetration_guidance_grid or min(self.penetration_guidance_grid) < 0:
-            raise ValueError("penetration_guidance_grid must be non-empty steps ≥ 0, "
-                             f"got {self.penetration_guidance_grid}")
+        for name in ("penetration_guidance_grid", "contact_guidance_grid"):
+            if not getattr(self, name) or min(getattr(self, name)) < 0:
+                raise ValueError(f"{name} must be non-empty steps ≥ 0, got {getattr(self, name)}")
         if not 0 < self.dam_max_t <= 1000:
             raise ValueError(f"dam_max_t must be in (0, 1000], got {self.dam_max_t}")

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import time
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -17,7 +18,7 @@ from schemas import ingest as ingest_layout
 from schemas import pseudo_label as label_layout
 from schemas.outputs import arrow_schema
 from stages.grasp_model import data
-from stages.grasp_model.evaluate import data_rows, generate_and_judge, object_judge, summarise
+from stages.grasp_model.evaluate import Sampling, data_rows, generate_and_judge, object_judge, summarise
 from stages.grasp_model.train import Sampler, train
 
 
@@ -53,13 +54,12 @@ def run(ctx):
 
     val, _ = data.conditions(objects, instructions, "val")
     val_judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in val})}
-    guidance, penetration_step = choose_guidance(ctx, args, val, val_judges, classifier, ingest_hand)
-    save_model(ctx, model, layer, guidance, penetration_step, objects, len(ingest_hand.surface.link), limits)
+    sampling = choose_sampling(ctx, args, val, val_judges, classifier, ingest_hand)
+    save_model(ctx, model, layer, sampling, objects, len(ingest_hand.surface.link), limits)
 
     test, missing = data.conditions(objects, instructions, "test")
     ctx.metrics.update(test_conditions=len(test), test_conditions_without_instruction=missing)
-    ctx.log(f"judging {len(test)} test conditions × {p.grasps_per_condition} grasps (guidance {guidance}, "
-            f"penetration guidance {penetration_step})")
+    ctx.log(f"judging {len(test)} test conditions × {p.grasps_per_condition} grasps ({sampling})")
     judges = {o: object_judge(objects, o, ingest_hand, limits) for o in sorted({c.object_row for c in test})}
     energy = EnergyWeights(ingest_params["contact_weight"], ingest_params["penetration_weight"],
                            ingest_params["prior_weight"])
@@ -71,10 +71,9 @@ def run(ctx):
     if p.refine_steps:
         test_sets.append(("refined", False, p.refine_steps, True))
     for test_set, yaw, refine_steps, adjust in test_sets:
-        rows, keypoints, timing = generate_and_judge(ctx, *args, test, judges, classifier, ingest_hand, guidance,
+        rows, keypoints, timing = generate_and_judge(ctx, *args, test, judges, classifier, ingest_hand, sampling,
                                                      yaw=yaw, physics=True, stream=test_set,
-                                                     refine_steps=refine_steps, energy=energy, adjust=adjust,
-                                                     penetration_step=penetration_step)
+                                                     refine_steps=refine_steps, energy=energy, adjust=adjust)
         prefix = "test_" if test_set == "canonical" else f"test_{test_set}_"
         ctx.metrics.update(summarise(rows, keypoints, prefix))
         ctx.timings[f"{prefix}generate_ms_per_grasp"] = 1000 * timing["generate_seconds"] / max(timing["grasps"], 1)
@@ -96,18 +95,18 @@ def run(ctx):
             f"data: ACC {m.get('test_data_semantic_acc', np.nan):.3f}, pass {m.get('test_data_pass_rate', np.nan):.3f}")
 
 
-def choose_guidance(ctx, args, val, judges, classifier, hand) -> tuple[float, float]:
-    """The classifier-free guidance scale of `guidance_grid`, then with it the penetration guidance step
-    of `penetration_guidance_grid`, whose val grasps score best: the share that the classifier reads as
-    the instructed class, touching the instructed part, within the penetration limit (the geometry
-    alone; no physics on val)."""
+def choose_sampling(ctx, args, val, judges, classifier, hand) -> Sampling:
+    """The classifier-free guidance scale of `guidance_grid`, then with it the penetration guidance step of
+    `penetration_guidance_grid`, then with both the contact guidance step of `contact_guidance_grid`, each
+    the one whose val grasps score best: the share that the classifier reads as the instructed class,
+    touching the instructed part, within the penetration limit (the geometry alone; no physics on val)."""
     p = ctx.params
     if p.guidance < 0 or not val:
-        return max(p.guidance, 0.0), 0.0
+        return Sampling(max(p.guidance, 0.0))
 
-    def score(w: float, step: float, name: str) -> float:
-        rows, _, _ = generate_and_judge(ctx, *args, val, judges, classifier, hand, w, yaw=False, physics=False,
-                                        stream=f"val-{w}-{step}", penetration_step=step)
+    def score(sampling: Sampling, name: str) -> float:
+        rows, _, _ = generate_and_judge(ctx, *args, val, judges, classifier, hand, sampling, yaw=False,
+                                        physics=False, stream=f"val-{name}")
         value = float(np.mean([r["semantic_correct"] and r["part_hit"] and r["reason"] != "penetration"
                                for r in rows]))
         ctx.metrics[f"val_{name}_score"] = value
@@ -117,13 +116,21 @@ def choose_guidance(ctx, args, val, judges, classifier, hand) -> tuple[float, fl
         ctx.log(f"val: {name.replace('_', ' ')}: score {value:.3f}")
         return value
 
-    scores = {w: score(w, 0.0, f"guidance_{w:g}") for w in p.guidance_grid}
-    guidance = max(scores, key=scores.get)
-    steps = {0.0: scores[guidance]} | {s: score(guidance, s, f"penetration_guidance_{s:g}")
-                                        for s in p.penetration_guidance_grid if s}
-    penetration_step = max(steps, key=steps.get)
-    ctx.metrics.update(guidance=guidance, penetration_guidance=penetration_step)
-    return guidance, penetration_step
+    def best(grid, make, name: str, scores: dict | None = None) -> Sampling:
+        scores = dict(scores or {})
+        for value in grid:
+            if value not in scores:
+                scores[value] = score(make(value), f"{name}_{value:g}")
+        return make(max(scores, key=scores.get)), scores
+
+    chosen, scores = best(p.guidance_grid, lambda w: Sampling(w), "guidance")
+    chosen, scores = best(p.penetration_guidance_grid, lambda s: replace(chosen, penetration_step=s),
+                          "penetration_guidance", {chosen.penetration_step: max(scores.values())})
+    chosen, _ = best(p.contact_guidance_grid, lambda s: replace(chosen, contact_step=s), "contact_guidance",
+                     {chosen.contact_step: max(scores.values())})
+    ctx.metrics.update(guidance=chosen.guidance, penetration_guidance=chosen.penetration_step,
+                       contact_guidance=chosen.contact_step)
+    return chosen
 
 
 def _hand_model(ingest) -> str:
@@ -142,16 +149,16 @@ def _ingest_hand_points(ingest) -> int:
     return int(np.load(first, mmap_mode="r").shape[1])
 
 
-def save_model(ctx, model, layer, guidance: float, penetration_step: float, objects, ingest_hand_points: int,
-               limits: Limits) -> None:
+def save_model(ctx, model, layer, sampling: Sampling, objects, ingest_hand_points: int, limits: Limits) -> None:
     from safetensors.torch import save_file
 
     (ctx.out / layout.WEIGHTS).parent.mkdir(parents=True, exist_ok=True)
     save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(ctx.out / layout.WEIGHTS))
     ctx.write_json(layout.CONFIG, {"generator": model.config.to_json(), "hand_model": layer.name,
                                    "hand_points": ctx.params.hand_points, "object_points": ctx.params.object_points,
-                                   "ddim_steps": ctx.params.ddim_steps, "guidance": guidance,
-                                   "penetration_guidance": penetration_step,
+                                   "ddim_steps": ctx.params.ddim_steps, "guidance": sampling.guidance,
+                                   "penetration_guidance": sampling.penetration_step,
+                                   "contact_guidance": sampling.contact_step,
                                    "centre": ctx.params.centre,
                                    "ingest_points": int(objects.points.shape[1]),
                                    "ingest_hand_points": ingest_hand_points,

@@ -98,7 +98,7 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
 
     from hoi.models.grasp_generator import frame_origin
     from schemas.taxonomy import affordance_id
-    from stages.grasp_model.evaluate import penetration_guidance
+    from stages.grasp_model.evaluate import Frame, Sampling, energy_guides
 
     instruction = (instruction or "").strip()
     if not instruction:
@@ -123,13 +123,19 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
         user.points[subset], user.normals[subset], affordance[subset].astype(np.float32), tokens, token_mask,
         sentence))
     origin = frame_origin(points, maps, config["centre"])
-    penetration = penetration_guidance(model, layer, points - origin[:, None], config["penetration_guidance"])
     with torch.no_grad():
         condition = model.condition(points - origin[:, None], normals, maps, tokens, token_mask, sentence)
-        params = layer.translate(model.sample(condition, config["ddim_steps"], config["guidance"],
-                                              torch.Generator().manual_seed(0), penetration=penetration), origin)
+    judge = user_judge(config, user, affordance)
+    # contact guidance pulls the fingers the action needs onto the region: only when the action is named
+    sampling = Sampling(config["guidance"], config["penetration_guidance"],
+                        config["contact_guidance"] if wanted is not None else 0.0)
+    guides = energy_guides(model, layer, Frame(condition, origin, points - origin[:, None], maps), sampling,
+                           judge.finger_pads(), None if wanted is None else np.full(n, wanted))
+    with torch.no_grad():
+        params = layer.translate(model.sample(condition, config["ddim_steps"], sampling.guidance,
+                                              torch.Generator().manual_seed(0), guides=guides), origin)
         hand = layer(params)
-    verdicts = judge_user_grasps(artifacts, user, affordance, hand, wanted)
+    verdicts = judge_user_grasps(artifacts, judge, user, hand, wanted)
     write_output(out, user, affordance, params.numpy(), hand.points.numpy(), verdicts, instruction, mesh_path)
     return [v["line"] for v in verdicts]
 
@@ -165,24 +171,29 @@ def load_generator(folder: Path, config: dict):
     return model.eval(), hand_layer(config["hand_model"], config["hand_points"])
 
 
-def judge_user_grasps(artifacts, user: UserObject, affordance: np.ndarray, hand, wanted: int | None) -> list[dict]:
+def user_judge(config: dict, user: UserObject, affordance: np.ndarray):
+    """Ingest's judge on the user's mesh, the predicted affordance region (part 1) standing in for the
+    part it does not name."""
     from hoi.grasp.judge import Limits
-    from hoi.models.grasp_classifier import GraspClassifier
     from hoi.objects.physics import convex_parts
     from hoi.shadowhand import ShadowHand
+    from stages.grasp_model.judging import ObjectJudge, affordance_region
+
+    judge_hand = ShadowHand.load(n_surface_points=config["ingest_hand_points"])
+    region = affordance_region(affordance).astype(np.int64)
+    return ObjectJudge(judge_hand, user.mesh, user.points, user.normals, region, convex_parts(user.mesh),
+                       Limits(*config["limits"]))
+
+
+def judge_user_grasps(artifacts, judge, user: UserObject, hand, wanted: int | None) -> list[dict]:
+    from hoi.models.grasp_classifier import GraspClassifier
     from schemas.taxonomy import AFFORDANCES
     from stages.grasp_model.evaluate import classify
-    from stages.grasp_model.judging import ObjectJudge, affordance_region
 
     labels = artifacts["pseudo_label"].path
     classifier = GraspClassifier(labels / label_layout.CLASSIFIER,
                                  json.loads((labels / label_layout.CLASSIFIER_CONFIG).read_text()))
-    config = json.loads((artifacts["grasp_model"].path / grasp_layout.CONFIG).read_text())
-    judge_hand = ShadowHand.load(n_surface_points=config["ingest_hand_points"])
-    region = affordance_region(affordance).astype(np.int64)
-    limits = Limits(*config["limits"])
-    judge = ObjectJudge(judge_hand, user.mesh, user.points, user.normals, region, convex_parts(user.mesh), limits)
-    predicted = classify(classifier, judge_hand, user.points, hand)
+    predicted = classify(classifier, judge.scene.hand, user.points, hand)
     classes = np.full(len(predicted), wanted) if wanted is not None else predicted
     results = judge.judge(hand.trans, hand.rot, hand.q, classes, [np.array([1])] * len(classes))
     out = []

@@ -30,7 +30,8 @@ def test_grasp_model_judges_every_test_condition_in_both_poses_beside_the_data(s
     assert metrics["guidance"] in params["guidance_grid"]
     config = json.loads((a / layout.CONFIG).read_text())
     assert config["guidance"] == metrics["guidance"] and config["hand_model"] == "shadowhand"
-    assert config["penetration_guidance"] == metrics["penetration_guidance"] in params["penetration_guidance_grid"]
+    for name in ("penetration_guidance", "contact_guidance"):
+        assert config[name] == metrics[name] in params[f"{name}_grid"]
     timings = json.loads((a / "manifest.json").read_text())["timings"]
     assert timings["test_generate_ms_per_grasp"] > 0 and timings["dam_resumed_from_step"] == 0
     assert metrics["test_refined_grasps"] == per_set and timings["test_refined_refine_ms_per_grasp"] > 0

@@ -8,6 +8,7 @@ from hoi.grasp.intent import REQUIRED_GROUPS
 from hoi.hand_layers import hand_layer
 from hoi.models.grasp_generator import Condition, GeneratorConfig, GraspGenerator, NoiseSchedule, frame_origin
 from hoi.shadowhand import matrix_to_rot6d
+from schemas.taxonomy import PRESS
 from stages.grasp_model import losses
 from stages.grasp_model.params import GraspModelParams
 
@@ -267,7 +268,6 @@ def test_refinement_pulls_the_fingers_towards_the_region_it_is_given():
     from hoi.grasp.judge import Limits
     from hoi.grasp.scene import points_on_links
     from hoi.shadowhand import ShadowHand
-    from schemas.taxonomy import PRESS
     from stages.grasp_model.judging import ObjectJudge
 
     box = trimesh.creation.box((0.08, 0.08, 0.08))
@@ -293,28 +293,56 @@ def test_refinement_pulls_the_fingers_towards_the_region_it_is_given():
         assert tip_distance(refined[mine], faces[mine]) < tip_distance(refined[other], faces[mine])
 
 
-def test_penetration_guidance_moves_a_penetrating_estimate_its_step_downhill_and_leaves_a_clear_one():
-    from hoi.models.grasp_generator import PenetrationGuidance
+def test_energy_guidance_moves_a_costly_estimate_its_step_downhill_and_leaves_a_free_one():
+    from hoi.models.grasp_generator import EnergyGuidance
 
-    guide = PenetrationGuidance(lambda z: torch.relu(z[:, 0]) ** 2, step=0.5)
+    guide = EnergyGuidance(lambda z: torch.relu(z[:, 0]) ** 2, step=0.5)
     moved = guide(torch.tensor([[2.0, 1.0], [-1.0, 1.0]]))
     assert torch.allclose(moved, torch.tensor([[1.5, 1.0], [-1.0, 1.0]]))
 
 
-def test_sampling_with_penetration_guidance_lowers_the_penetration_of_the_hands_it_decodes(layer):
-    from hoi.models.grasp_generator import PenetrationGuidance
-    from stages.grasp_model.evaluate import penetration_guidance
+def guided_samples(layer, make_sampling, region_of):
+    """Tiny-model samples without and with the guidance make_sampling() asks for, around a blob of object
+    points at each unguided hand's palm; the guided energies' calls; the frame."""
+    from hoi.grasp.scene import GraspScene
+    from hoi.models.grasp_generator import EnergyGuidance
+    from hoi.shadowhand import ShadowHand
+    from stages.grasp_model.evaluate import Frame, energy_guides
 
-    model = tiny_model()
+    model, hand = tiny_model(), ShadowHand.load(n_surface_points=1000)
+    scene = GraspScene(hand, np.zeros((1, 3)), np.zeros((1, 3)), np.zeros(1, int), None)
+    pads = [(hand.surface.link[idx], hand.surface.points[idx]) for idx in scene.group_points]
     f = condition(model)
     gen = lambda: torch.Generator().manual_seed(3)                                       # noqa: E731
     plain = layer(model.sample(f, steps=5, guidance=0.0, generator=gen(), adjust=False))
-    palm = plain.points.mean(1, keepdim=True)                                           # (3, 1, 3)
-    blob = palm + 0.02 * torch.randn(3, 300, 3, generator=torch.Generator().manual_seed(0))  # around each hand
-    assert penetration_guidance(model, layer, blob, 0.0) is None
-    guide, calls = penetration_guidance(model, layer, blob, 0.5), []
-    counted = PenetrationGuidance(lambda z0: calls.append(len(z0)) or guide.energy(z0), guide.step)
-    guided = layer(model.sample(f, steps=5, guidance=0.0, generator=gen(), adjust=False, penetration=counted))
+    noise = torch.randn(3, 300, 3, generator=torch.Generator().manual_seed(0))
+    blob = plain.points.mean(1, keepdim=True) + 0.02 * noise                            # around each palm
+    frame = Frame(f, torch.zeros(3, 3), blob, region_of(blob))
+    guides, calls = energy_guides(model, layer, frame, make_sampling(), pads, np.full(3, PRESS)), []
+    counted = tuple(EnergyGuidance(lambda z0, g=g: calls.append(len(z0)) or g.energy(z0), g.step) for g in guides)
+    guided = layer(model.sample(f, steps=5, guidance=0.0, generator=gen(), adjust=False, guides=counted))
+    return plain, guided, calls, frame, pads
+
+
+def test_penetration_guidance_lowers_the_penetration_of_the_hands_it_decodes(layer):
+    from stages.grasp_model.evaluate import Sampling
+
+    plain, guided, calls, frame, _ = guided_samples(layer, lambda: Sampling(0.0, penetration_step=0.5),
+                                                    lambda blob: torch.ones(blob.shape[:2]))
     assert calls == [3] * 5                                                             # every DDIM step
-    depth = [layer.penetration_depth(blob, hand).sum(1) for hand in (plain, guided)]
+    depth = [layer.penetration_depth(frame.points, hand).sum(1) for hand in (plain, guided)]
     assert (depth[0] > 0).all() and (depth[1] < depth[0]).all()
+
+
+def test_contact_guidance_pulls_the_actions_fingers_towards_the_predicted_region(layer):
+    from hoi.grasp.intent import group_mask
+    from stages.grasp_model.evaluate import Sampling, finger_distance_cm, region_sample
+
+    far_side = lambda blob: (blob[..., 0] > blob[..., 0].mean(1, keepdim=True) + 0.02).float()  # noqa: E731
+    plain, guided, calls, frame, pads = guided_samples(layer, lambda: Sampling(0.0, contact_step=0.5), far_side)
+    assert calls == [3] * 5
+    targets = torch.stack([region_sample(p, m) for p, m in zip(frame.points, frame.maps.numpy())])
+    needed = group_mask(np.full(3, PRESS)).float()
+    distance = [finger_distance_cm(hand.link_poses, pads, needed, targets) for hand in (plain, guided)]
+    assert (distance[1] < distance[0]).all()
+    assert Sampling().penetration_step == Sampling().contact_step == 0.0
