@@ -64,7 +64,8 @@ def run(ctx):
     energy = EnergyWeights(ingest_params["contact_weight"], ingest_params["penetration_weight"],
                            ingest_params["prior_weight"])
     tables = []
-    # (name, random yaw, refinement steps, DAM): the no-DAM set decodes the same weights' DDIM estimate
+    # (name, random yaw, refinement steps, DAM): the no-DAM set decodes the same weights' DDIM estimate;
+    # the canonical, no-DAM and refined sets start from the same noise, so each is a paired comparison
     test_sets = [("canonical", False, 0, True), ("yaw", True, 0, True)]
     if model.dam is not None:
         test_sets.append(("no_dam", False, 0, False))
@@ -72,7 +73,7 @@ def run(ctx):
         test_sets.append(("refined", False, p.refine_steps, True))
     for test_set, yaw, refine_steps, adjust in test_sets:
         rows, keypoints, timing = generate_and_judge(ctx, *args, test, judges, classifier, ingest_hand, sampling,
-                                                     yaw=yaw, physics=True, stream=test_set,
+                                                     yaw=yaw, physics=True, stream="yaw" if yaw else "test",
                                                      refine_steps=refine_steps, energy=energy, adjust=adjust)
         prefix = "test_" if test_set == "canonical" else f"test_{test_set}_"
         ctx.metrics.update(summarise(rows, keypoints, prefix))
@@ -99,14 +100,16 @@ def choose_sampling(ctx, args, val, judges, classifier, hand) -> Sampling:
     """The classifier-free guidance scale of `guidance_grid`, then with it the penetration guidance step of
     `penetration_guidance_grid`, then with both the contact guidance step of `contact_guidance_grid`, each
     the one whose val grasps score best: the share that the classifier reads as the instructed class,
-    touching the instructed part, within the penetration limit (the geometry alone; no physics on val)."""
+    touching the instructed part, within the penetration limit (the geometry alone; no physics on val).
+    Every candidate starts from the same noise, so the comparison sees the sampling, not the draw (on
+    draws of their own one scale's score moved by 0.04)."""
     p = ctx.params
     if p.guidance < 0 or not val:
         return Sampling(max(p.guidance, 0.0))
 
     def score(sampling: Sampling, name: str) -> float:
         rows, _, _ = generate_and_judge(ctx, *args, val, judges, classifier, hand, sampling, yaw=False,
-                                        physics=False, stream=f"val-{name}")
+                                        physics=False, stream="val")
         value = float(np.mean([r["semantic_correct"] and r["part_hit"] and r["reason"] != "penetration"
                                for r in rows]))
         ctx.metrics[f"val_{name}_score"] = value
