@@ -80,8 +80,9 @@ def grasp_model(up: Upstream, figures: Figures, params) -> Section:
         ["pass rate (physics and part checks)", percent(m.get("test_pass_rate")), NO_PAPER],
         ["inference time per grasp, s", number(seconds, "{:.4f}"), number(paper.INFERENCE_S_PER_GRASP, "{:.2f}")]]))
     section.add(paragraph(f"test split, {number(m.get('test_conditions'), '{:.0f}')} (object, instruction) "
-                          f"conditions, classifier-free guidance {number(m.get('guidance'), '{:.1f}')} and "
-                          f"penetration guidance {number(m.get('penetration_guidance'), '{:.2f}')} (chosen on val)"))
+                          f"conditions, classifier-free guidance {number(m.get('guidance'), '{:.1f}')}, "
+                          f"penetration guidance {number(m.get('penetration_guidance'), '{:.2f}')} and contact "
+                          f"guidance {number(m.get('contact_guidance'), '{:.2f}')} (chosen on val)"))
     rows = [[action, *[_grasp_cell(m, f"test_{action}_{name}", name) for name in GRASP_COLUMNS.values()]]
             for action in ACTION_NAMES]
     section.add(heading("per action (generated, test split)"), table(
@@ -122,10 +123,12 @@ def _guidance(up: Upstream) -> Html:
     rows = [[f"{label} {g:g}", number(up.metric(f"val_{name}_{g:g}_score")),
              percent(up.metric(f"val_{name}_{g:g}_semantic_acc")),
              number(up.metric(f"val_{name}_{g:g}_penetration_cm3_median"))]
-            for label, name in (("classifier-free", "guidance"), ("penetration", "penetration_guidance"))
+            for label, name in (("classifier-free", "guidance"), ("penetration", "penetration_guidance"),
+                                ("contact", "contact_guidance"))
             for g in up.param(f"{name}_grid") or [] if name == "guidance" or g]
     return table(["guidance", "val score", "val semantic ACC", "val penetration median, cm³"], rows,
-                 "classifier-free guidance chosen on val, then with it the penetration guidance step")
+                 "classifier-free guidance chosen on val, then with it the penetration guidance step, then "
+                 "the contact guidance step (each against the best before it, on the same noise)")
 
 
 def _seconds_per_grasp(up: Upstream, prefix: str) -> float | None:
