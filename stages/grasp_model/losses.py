@@ -2,6 +2,10 @@
 
     L = L_recon + λ3 L_consist + λ4 L_cmap + λ5 L_penetr,   L_recon = λ1 L_param + λ2 L_mesh
 
+L_mesh compares the hands' corresponding surface points (every hand layer samples the same points of
+every pose), where FastGrasp's eq. 25 takes the chamfer distance: measured on the autoencoder, chamfer
+at weight 1 (cm²) ended with hands 10 cm off, and at the weight it had here (10⁻⁴) it was idle.
+
 d_pred(p), d_gt(p): distance of object point p to the generated / data hand's surface points.
 """
 from __future__ import annotations
@@ -16,7 +20,7 @@ CM = 100.0   # metres → cm
 @dataclass(frozen=True)
 class LossWeights:
     param: float      # λ1
-    chamfer: float    # λ2
+    mesh: float       # λ2
     consist: float    # λ3
     cmap: float       # λ4
     penetr: float     # λ5
@@ -24,7 +28,7 @@ class LossWeights:
 
     @classmethod
     def from_params(cls, p) -> "LossWeights":
-        return cls(p.param_weight, p.chamfer_weight, p.consist_weight, p.cmap_weight, p.penetr_weight, p.contact_m)
+        return cls(p.param_weight, p.mesh_weight, p.consist_weight, p.cmap_weight, p.penetr_weight, p.contact_m)
 
 
 def squared_distances(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
@@ -42,9 +46,9 @@ def nearest(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.gather(b, 1, index[..., None].expand(-1, -1, 3))
 
 
-def chamfer(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """Eq. 25 per item: (B, Na, 3), (B, Nb, 3) metres → (B,) cm², mean squared nearest distance both ways."""
-    return (((a - nearest(a, b)) * CM) ** 2).sum(-1).mean(1) + (((b - nearest(b, a)) * CM) ** 2).sum(-1).mean(1)
+def mesh_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """L_mesh per item: (B, H, 3), (B, H, 3) corresponding hand points, metres → (B,) mean distance, cm."""
+    return ((a - b) * CM).norm(dim=-1).mean(1)
 
 
 def param_loss(pred: torch.Tensor, gt: torch.Tensor) -> torch.Tensor:
@@ -85,9 +89,9 @@ def dam_objective(w: LossWeights, pred_std, gt_std, pred_points, gt_points, obje
                   depth) -> dict[str, torch.Tensor]:
     """Eq. 30 for a batch; every term (a scalar) and the total."""
     d_pred, d_gt = to_hand(object_points, pred_points), to_hand(object_points, gt_points)
-    terms = {"param": param_loss(pred_std, gt_std).mean(), "chamfer": chamfer(pred_points, gt_points).mean(),
+    terms = {"param": param_loss(pred_std, gt_std).mean(), "mesh": mesh_distance(pred_points, gt_points).mean(),
              "consist": consistency(d_pred, d_gt, w.contact_m), "cmap": contact_map(d_pred, d_gt, w.contact_m),
              "penetr": penetration(depth)}
-    terms["total"] = (w.param * terms["param"] + w.chamfer * terms["chamfer"] + w.consist * terms["consist"]
+    terms["total"] = (w.param * terms["param"] + w.mesh * terms["mesh"] + w.consist * terms["consist"]
                       + w.cmap * terms["cmap"] + w.penetr * terms["penetr"])
     return terms

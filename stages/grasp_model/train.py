@@ -12,7 +12,7 @@ import torch
 
 from hoi.models.grasp_generator import GeneratorConfig, GraspGenerator, frame_origin
 from hoi.objects.upright import random_rotations
-from stages.grasp_model.losses import LossWeights, chamfer, dam_objective, param_loss
+from stages.grasp_model.losses import LossWeights, dam_objective, mesh_distance, param_loss
 
 WINDOW = 50   # a phase's *_final figures: the mean over its last WINDOW steps
 
@@ -97,8 +97,8 @@ def train(ctx, sampler: Sampler, layer) -> tuple[GraspGenerator, dict]:
         pred_std = model.decoder(model.encoder(gt.points))
         pred = layer(pred_std * model.param_std + model.param_mean)
         terms = {"param": param_loss(pred_std, standardised(model, params)).mean(),
-                 "chamfer": chamfer(pred.points, gt.points).mean()}
-        return weights.param * terms["param"] + weights.chamfer * terms["chamfer"], terms
+                 "mesh": mesh_distance(pred.points, gt.points).mean()}
+        return weights.param * terms["param"] + weights.mesh * terms["mesh"], terms
 
     stats |= phase(ctx, "autoencoder", p.autoencoder_steps, model, [model.encoder, model.decoder], autoencoder_step)
     set_latent_stats(model, sampler, layer, torch.Generator().manual_seed(ctx.torch_seed("latent-stats")))

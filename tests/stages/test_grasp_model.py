@@ -47,15 +47,15 @@ def test_identical_hands_keep_every_contact_and_a_far_hand_keeps_none(layer):
     assert (d_far.grad >= 0).all() and (d_far.grad > 0).any()
 
 
-def test_contact_map_and_chamfer_are_zero_for_the_data_hand_and_grow_away_from_it(layer):
+def test_contact_map_and_mesh_distance_are_zero_for_the_data_hand_and_grow_away_from_it(layer):
     hand = layer(flat_hand(layer))
     moved = layer(flat_hand(layer, trans=(0.02, 0.0, 0.0)))
     objects = hand.points[:, ::4] + 0.001
     d_gt = losses.to_hand(objects, hand.points)
     assert losses.contact_map(d_gt, d_gt, 0.005) < 0.2               # cm
     assert losses.contact_map(losses.to_hand(objects, moved.points), d_gt, 0.005) > 1.0
-    assert losses.chamfer(hand.points, hand.points).item() == pytest.approx(0, abs=1e-4)   # float32 rounding
-    assert losses.chamfer(hand.points, moved.points).item() > 0.5      # cm²
+    assert losses.mesh_distance(hand.points, hand.points).item() == 0
+    assert losses.mesh_distance(hand.points, moved.points).item() == pytest.approx(2.0, abs=1e-3)   # cm
 
 
 def test_the_ddim_timesteps_are_the_schedules_own_integers_from_the_last_to_zero():
