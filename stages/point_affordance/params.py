@@ -19,12 +19,15 @@ class PointAffordanceParams:
     """Fusion blocks: self-attention over patches, then cross-attention to the instruction's tokens."""
     heads: int = 4
     """Attention heads."""
-    steps: int = 12000
+    steps: int = 14000
     """Optimiser steps (default world, test aIoU: 2000 steps 0.805 and 5000 0.853 on an early world; on
     the 2996-sample one 5000 gave 0.870 / 0.884 / 0.889 over seeds 0 / 1 / 2, 8000 gave 0.900 / 0.895;
     with the hand-frame pseudo-labels 8000 gave 0.898 (val 0.906), 10000 0.913 / 0.906 (val 0.923 / 0.923)).
     With part-less texts (3004-sample world, seed 0): 12000 against 10000 raised val's held-out +
-    hand-written mean 0.849 → 0.860 and every test set by ~0.01, for 2.6 more minutes of stage time."""
+    hand-written mean 0.849 → 0.860 and every test set by ~0.01, for 2.6 more minutes of stage time.
+    14000 against 12000 (seeds 0 / 1): val 0.862 / 0.868 against 0.860 / 0.854; test seen phrasings 0.903 /
+    0.911 against 0.899 / 0.898, held-out 0.871 / 0.879 against 0.865 / 0.855, hand-written 0.878 / 0.886
+    against 0.870 / 0.868; +17% of stage time."""
     batch_size: int = 16
     """(object, instruction) pairs per step."""
     per_object: int = 4
