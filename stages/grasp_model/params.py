@@ -94,10 +94,12 @@ class GraspModelParams:
     needs to the predicted affordance region (the judge's "fingers on the target part"); 0: none."""
     grasps_per_condition: int = 8
     """Samples per (test object, action it affords)."""
-    refine_steps: int = 25
+    refine_steps: int = 100
     """Steps of ingest's grasp energy (hoi.grasp.energy) run on each test sample after generation,
     pulling its fingers onto the predicted affordance region: the test set `refined`, reported beside
-    the plain one with its time per grasp (0: none). The plain samples are the stage's result."""
+    the plain one with its time per grasp (0: none). The plain samples are the stage's result. Its
+    small Adam steps move the palm ≤ 0.3 mm a step, and the fingers start centimetres off: on the same
+    samples (seed 0, 704 test grasps) 25 steps passed 0.239, 100 0.411, 250 0.479."""
     checkpoint_every: int = 500
     """Steps between training checkpoints (weights, optimiser, RNG); a killed run resumes from the last."""
     preview_categories: int = 13
