@@ -93,6 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     grasp.add_argument("--scale", type=float, default=1.0, help="multiply the mesh's coordinates (mm: 0.001)")
     grasp.add_argument("--action", default=None, metavar="CLASS",
                        help="judge every grasp as this class (default: the classifier's class of each)")
+    grasp.add_argument("--refine", type=int, default=0, metavar="STEPS",
+                       help="refine each grasp for STEPS of ingest's grasp energy towards the predicted region "
+                            "before judging it (default: 0; 100 is the stage's refined test set)")
     bench = store(sub.add_parser("bench", help="measure speed; one JSON per benchmark in bench/results/"),
                   what="the store whose built default DAG `engine` times a no-op run of; the others use temporary ones")
     bench.add_argument("names", nargs="*", metavar="NAME",
@@ -320,7 +323,8 @@ def cmd_grasp(args):
 
     out = Path(args.out) if args.out else Path("grasps") / Path(args.mesh).stem
     lines = grasp(Store(_store_path(args)), args.profile, Path(args.mesh), args.instruction, args.n, out,
-                  up=args.up, scale=args.scale, action=args.action, log=lambda m: print(m, file=sys.stderr))
+                  up=args.up, scale=args.scale, action=args.action, refine_steps=args.refine,
+                  log=lambda m: print(m, file=sys.stderr))
     print("\n".join(lines))
     print(f"graspline grasp: wrote {out}", file=sys.stderr)
 

@@ -80,9 +80,9 @@ def read_mesh(path: Path, up: str, scale: float, n_points: int, seed: int = 0) -
 
 
 def load_models(store, profile: str):
-    """The profile's current point_affordance, grasp_model, pseudo_label and instructions artifacts."""
+    """The profile's current ingest, point_affordance, grasp_model, pseudo_label and instructions artifacts."""
     out = {}
-    for stage in ("point_affordance", "grasp_model", "pseudo_label", "instructions"):
+    for stage in ("ingest", "point_affordance", "grasp_model", "pseudo_label", "instructions"):
         try:
             out[stage] = store.current_artifact(stage, profile)
         except MissingArtifact:
@@ -92,8 +92,9 @@ def load_models(store, profile: str):
 
 
 def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: Path, up: str = "z",
-          scale: float = 1.0, action: str | None = None, log=print) -> list[str]:
-    """Generate and judge `n` grasps; write them under `out`; return one verdict line per grasp."""
+          scale: float = 1.0, action: str | None = None, refine_steps: int = 0, log=print) -> list[str]:
+    """Generate and judge `n` grasps (each refined for `refine_steps` first, when > 0); write them under
+    `out`; return one verdict line per grasp."""
     import torch
 
     from hoi.models.grasp_generator import frame_origin
@@ -105,6 +106,8 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
         raise UsageError("--instruction is empty: say what the hand should do, e.g. \"Hold the mug by its handle.\"")
     if n < 1:
         raise UsageError(f"--n must be ≥ 1, got {n}")
+    if refine_steps < 0:
+        raise UsageError(f"--refine must be ≥ 0, got {refine_steps}")
     wanted = None
     if action is not None:
         try:
@@ -135,6 +138,10 @@ def grasp(store, profile: str, mesh_path: Path, instruction: str, n: int, out: P
         params = layer.translate(model.sample(condition, config["ddim_steps"], sampling.guidance,
                                               torch.Generator().manual_seed(0), guides=guides), origin)
         hand = layer(params)
+    if refine_steps:
+        params = refine_user_grasps(artifacts, judge, user, affordance, hand, layer, wanted, refine_steps)
+        hand = layer(params)
+        log(f"refined each grasp for {refine_steps} steps of ingest's grasp energy towards the predicted region")
     verdicts = judge_user_grasps(artifacts, judge, user, hand, wanted)
     write_output(out, user, affordance, params.numpy(), hand.points.numpy(), verdicts, instruction, mesh_path)
     return [v["line"] for v in verdicts]
@@ -185,15 +192,38 @@ def user_judge(config: dict, user: UserObject, affordance: np.ndarray):
                        Limits(*config["limits"]))
 
 
-def judge_user_grasps(artifacts, judge, user: UserObject, hand, wanted: int | None) -> list[dict]:
+def refine_user_grasps(artifacts, judge, user: UserObject, affordance: np.ndarray, hand, layer,
+                       wanted: int | None, steps: int):
+    """Hand parameters (n, D) after `steps` of ingest's grasp energy (its weights) from each grasp, the
+    finger groups of the grasp's class (--action's, else the classifier's) pulled onto the predicted
+    affordance region: the stage's `refine_steps`, on the user's mesh."""
+    from hoi.grasp.energy import EnergyWeights
+    from stages.grasp_model.judging import affordance_region
+
+    ingest = artifacts["ingest"].manifest["params"]
+    weights = EnergyWeights(ingest["contact_weight"], ingest["penetration_weight"], ingest["prior_weight"])
+    classes = np.full(len(hand.q), wanted) if wanted is not None else classify_user_grasps(artifacts, judge, user, hand)
+    region = user.points[affordance_region(affordance)]
+    refined = judge.refine(hand.trans, hand.rot, hand.q, classes, [region] * len(classes), steps, weights,
+                           np.random.default_rng(0))
+    return layer.params_from_hand(refined["trans"], refined["rot"], refined["q"])
+
+
+def classify_user_grasps(artifacts, judge, user: UserObject, hand) -> np.ndarray:
+    """(n,) the pseudo_label classifier's class of each grasp on the user's object."""
     from hoi.models.grasp_classifier import GraspClassifier
-    from schemas.taxonomy import AFFORDANCES
     from stages.grasp_model.evaluate import classify
 
     labels = artifacts["pseudo_label"].path
     classifier = GraspClassifier(labels / label_layout.CLASSIFIER,
                                  json.loads((labels / label_layout.CLASSIFIER_CONFIG).read_text()))
-    predicted = classify(classifier, judge.scene.hand, user.points, hand)
+    return classify(classifier, judge.scene.hand, user.points, hand)
+
+
+def judge_user_grasps(artifacts, judge, user: UserObject, hand, wanted: int | None) -> list[dict]:
+    from schemas.taxonomy import AFFORDANCES
+
+    predicted = classify_user_grasps(artifacts, judge, user, hand)
     classes = np.full(len(predicted), wanted) if wanted is not None else predicted
     results = judge.judge(hand.trans, hand.rot, hand.q, classes, [np.array([1])] * len(classes))
     out = []

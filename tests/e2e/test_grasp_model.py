@@ -57,3 +57,16 @@ def test_graspline_grasp_writes_a_verdict_per_grasp_for_a_users_mesh(store, tmp_
     assert affordance.shape == (len(np.load(out / "points.npy")),) and ((affordance >= 0) & (affordance <= 1)).all()
     judged = graspline(*args, "--scale", "0.001", "--action", "Wrap-grasp", store=store).stdout.splitlines()
     assert all("Wrap-grasp (--action)" in line for line in judged)
+
+
+def test_graspline_grasp_refines_each_grasp_before_judging_it(store, tmp_path):
+    trimesh.creation.cylinder(0.04, 0.12).export(tmp_path / "can.stl")
+    common = ("grasp", "--mesh", str(tmp_path / "can.stl"), "--instruction", "Wrap your hand around the can.",
+              "--n", "3", "--action", "Wrap-grasp")
+    graspline(*common, "--out", str(tmp_path / "plain"), store=store)
+    result = graspline(*common, "--out", str(tmp_path / "refined"), "--refine", "5", store=store)
+    assert "refined each grasp for 5 steps" in result.stderr and len(result.stdout.splitlines()) == 3
+    plain, refined = (np.load(tmp_path / name / "params.npy") for name in ("plain", "refined"))
+    assert plain.shape == refined.shape and not np.allclose(plain, refined)   # the same samples, moved
+    refused = graspline(*common, "--out", str(tmp_path / "bad"), "--refine", "-1", store=store, check=False)
+    assert refused.returncode == 1 and "--refine must be ≥ 0" in refused.stderr and not (tmp_path / "bad").exists()
