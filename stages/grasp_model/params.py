@@ -58,7 +58,9 @@ class GraspModelParams:
     affordance map's weighted centroid is the origin ("affordance"), or the object's own ("object")."""
     autoencoder_jitter: float = 0.3
     """The autoencoder also learns hands near the data's: each training hand's parameters are moved by
-    N(0, (jitter · their spread)²) (0: the data's hands only; 1505 of them are learnt by heart)."""
+    N(0, (jitter · their spread)²) (0: the data's hands only). Chosen when L_recon was L_param alone and
+    the 1505 training hands were learnt by heart; with L_mesh it matters little (6000 steps, test grasps
+    round-tripped: 2.1 mm off at 0.3, 2.3 mm at 0)."""
     # Loss weights. Lengths are in cm. FastGrasp's released OakInk weights [chamfer 1, param 0.1, cmap
     # 1000, penetr 10, consist 10] are for metres: a length term's weight is /100 in cm (cmap 1000 → 10,
     # penetr 10 → 0.1 per point-depth; ours sums depths over 256 object points, so 0.1 stays). L_mesh
