@@ -19,7 +19,7 @@ class PointAffordanceParams:
     """Fusion blocks: self-attention over patches, then cross-attention to the instruction's tokens."""
     heads: int = 4
     """Attention heads."""
-    steps: int = 14000
+    steps: int = 16000
     """Optimiser steps (default world, test aIoU: 2000 steps 0.805 and 5000 0.853 on an early world; on
     the 2996-sample one 5000 gave 0.870 / 0.884 / 0.889 over seeds 0 / 1 / 2, 8000 gave 0.900 / 0.895;
     with the hand-frame pseudo-labels 8000 gave 0.898 (val 0.906), 10000 0.913 / 0.906 (val 0.923 / 0.923)).
@@ -27,7 +27,10 @@ class PointAffordanceParams:
     hand-written mean 0.849 → 0.860 and every test set by ~0.01, for 2.6 more minutes of stage time.
     14000 against 12000 (seeds 0 / 1): val 0.862 / 0.868 against 0.860 / 0.854; test seen phrasings 0.903 /
     0.911 against 0.899 / 0.898, held-out 0.871 / 0.879 against 0.865 / 0.855, hand-written 0.878 / 0.886
-    against 0.870 / 0.868; +17% of stage time."""
+    against 0.870 / 0.868; +17% of stage time. With 2 threads (below), which buy that time back: 16000
+    against 14000 (seeds 0 / 1): val 0.861 / 0.876 against 0.860 / 0.866; test seen 0.905 / 0.902 against
+    0.892 / 0.911, held-out 0.869 / 0.871 against 0.861 / 0.879, hand-written 0.878 / 0.882 against
+    0.871 / 0.880; the stage 8.8 min alone (14000 with 1 thread: 9.9)."""
     batch_size: int = 16
     """(object, instruction) pairs per step."""
     per_object: int = 4
@@ -80,9 +83,12 @@ class PointAffordanceParams:
     """(object, instruction) pairs per inference batch."""
     preview_per_category: int = 2
     """Test objects per category rendered as heat maps in previews/."""
-    threads: int = 1
-    """torch CPU threads (0: torch's default). One: on 2 cores shared with other work, a training step
-    took 0.24 s with one thread and 1.0 s with two (bench/point_affordance.py)."""
+    threads: int = 2
+    """torch CPU threads (0: torch's default). The scheduler runs a stage only where its threads fit, and
+    nothing else is ready while this stage builds, so it has both cores of a 2-core machine. On them
+    (AMD EPYC, nothing beside it, bench/point_affordance.py), 2 threads against 1: a training step 0.028 s
+    against 0.033 s, inference 1.9 against 5.8 ms per map. On 2 cores shared with other work, two threads
+    were 4× slower than one (1.0 s against 0.24 s a step, an older model): give it `--jobs` to itself."""
 
     def __post_init__(self):
         if self.batch_size % self.per_object:
